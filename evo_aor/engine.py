@@ -132,7 +132,7 @@ class Summary:
     candidates: int
     episodes: int
     saved_by_cascade: int
-    utilisation: float
+    utilisation: float | None  # share of worker time spent in episodes this session; None if none ran
     founder_best: int | None
 
 
@@ -781,6 +781,12 @@ class Engine:
                     self._enqueue(Candidate(program_id, "final", "held_out"))
             self._save_state()
 
+    def held_out_progress(self) -> tuple[int, int]:
+        """Held-out episodes finished so far and in all, once the finals have started."""
+        done = self.db.count("evaluations", "split = 'held_out'")
+        left = sum(len(c.queued) + len(c.running) for c in self.candidates.values() if c.split == "held_out")
+        return done, done + left
+
     def _stop(self, reason: str) -> None:
         if self.stop_reason is None:
             self.stop_reason = reason
@@ -819,7 +825,7 @@ class Engine:
             candidates=self.counters["proposals"],
             episodes=self._episodes_used(),
             saved_by_cascade=self.counters["saved_by_cascade"],
-            utilisation=self.busy_s / max(elapsed * self.config.workers, 1e-9),
+            utilisation=self.busy_s / max(elapsed * self.config.workers, 1e-9) if self.busy_s else None,
             founder_best=self._best_founder(),
         )
 

@@ -65,6 +65,9 @@ class LiveView:
             f"candidates {done}/{budget}, episodes {engine._episodes_used()} ({rate:.2f}/s), "
             f"workers {utilisation:.0%} busy, cascade saved {engine.counters['saved_by_cascade']}{eta}"
         ]
+        if engine.finals_started:
+            done, total = engine.held_out_progress()
+            lines.append(f"held-out: {done}/{total} episodes of the final programs")
         for island in engine.islands:
             row = engine.island_row(island)
             lines.append(
@@ -88,9 +91,10 @@ class LiveView:
 
 
 def summary_lines(summary) -> list[str]:
+    busy = "no episodes this session" if summary.utilisation is None else f"workers {summary.utilisation:.0%} busy"
     lines = [
         f"{summary.candidates} candidates, {summary.episodes} search/selection episodes, "
-        f"{summary.saved_by_cascade} saved by the cascade, workers {summary.utilisation:.0%} busy"
+        f"{summary.saved_by_cascade} saved by the cascade, {busy}"
     ]
     if summary.best_program is not None:
         held = summary.held_out.get(summary.best_program)

@@ -71,7 +71,7 @@ class ScriptedMutator:
         self.feedbacks.append((child, parent))
 
 
-def run_engine(config: SearchConfig, mutator, out):
+def run_engine(config: SearchConfig, mutator, out, status_every_s: float = 10.0):
     """Run the real engine with `mutator` on real workers; returns (summary, Run tables)."""
     from evo_aor.engine import Engine
     from evo_aor.live import LiveView
@@ -83,7 +83,7 @@ def run_engine(config: SearchConfig, mutator, out):
     run_dir = create_run(config, out)
     try:
         founders = seed_program_files(config.task, config.islands_dir)
-        view = LiveView(run_dir.log_path, quiet=True)
+        view = LiveView(run_dir.log_path, interval_s=status_every_s, quiet=True)
         pool = EpisodePool(Backend(workers=config.workers, memory_mb=config.worker_memory_mb))
         summary = Engine(run_dir, mutator, pool, founders, view).run()
     finally:

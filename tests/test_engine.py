@@ -24,6 +24,23 @@ def test_a_duplicate_child_is_not_evaluated(tmp_path):
     assert summary.candidates == 1
 
 
+def test_the_live_view_counts_the_held_out_episodes_of_the_finals(tmp_path):
+    config = small(islands=1, budget=1, held_out_seeds=3)
+    mutator = ScriptedMutator(lambda c: grasp_variant(14))
+    summary, _ = run_engine(config, mutator, tmp_path / "run", status_every_s=0.0)
+    shown = [
+        line.split("held-out: ")[1]
+        for line in (tmp_path / "run" / "search.log").read_text().splitlines()
+        if "held-out: " in line
+    ]
+    finals = len(summary.held_out)
+    assert finals >= 1 and shown
+    totals = {int(text.split()[0].split("/")[1]) for text in shown}
+    assert totals == {finals * 3}
+    done = [int(text.split("/")[0]) for text in shown]
+    assert done == sorted(done) and done[0] < finals * 3
+
+
 def test_the_cascade_stops_a_hopeless_child_early(tmp_path):
     # The grasp founder solves all 3 search seeds; a blind child cannot reach 3/3 after failing seed 1.
     mutator = ScriptedMutator(lambda c: blind_variant(9))

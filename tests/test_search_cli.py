@@ -126,6 +126,14 @@ def test_kill_9_then_resume_loses_and_duplicates_nothing(tmp_path, capsys):
         if expected is not None:
             assert per_program.get(program_id, 0) == expected, (program_id, status)
 
+    # Resuming a finished run runs nothing and says so.
+    again = subprocess.run(
+        [sys.executable, "-m", "evo_aor.search", "--resume", str(run)], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert again.returncode == 0, again.stderr
+    assert "no episodes this session" in again.stderr
+    assert evaluations(run) == after
+
 
 def test_a_corrupt_or_foreign_run_directory_is_refused_untouched(tmp_path, capsys):
     corrupt = tmp_path / "corrupt"
