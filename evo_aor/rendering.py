@@ -66,15 +66,7 @@ class FrameRenderer:
     def view_camera(self, view: FreeView) -> Camera:
         """The pinhole model of a free view, read from the scene MuJoCo builds for it."""
         self._aim(view)
-        mujoco.mjv_updateScene(
-            self.model,
-            self.data,
-            self._option,
-            self._perturb,
-            self._camera,
-            mujoco.mjtCatBit.mjCAT_ALL,
-            self._scene,
-        )
+        self._update_scene()
         eyes = self._scene.camera  # a stereo pair; a mono render looks from between the two
         forward, up = np.array(eyes[0].forward), np.array(eyes[0].up)
         T = np.eye(4)
@@ -89,17 +81,14 @@ class FrameRenderer:
         self._camera.azimuth = view.azimuth
         self._camera.elevation = view.elevation
 
+    def _update_scene(self) -> None:
+        mujoco.mjv_updateScene(
+            self.model, self.data, self._option, self._perturb, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
+
     def _render_current(self) -> tuple[np.ndarray, np.ndarray]:
         self._gl.make_current()
-        mujoco.mjv_updateScene(
-            self.model,
-            self.data,
-            self._option,
-            self._perturb,
-            self._camera,
-            mujoco.mjtCatBit.mjCAT_ALL,
-            self._scene,
-        )
+        self._update_scene()
         mujoco.mjr_render(self._viewport, self._scene, self._context)
         rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         depth_buffer = np.empty((self.height, self.width), dtype=np.float32)

@@ -14,7 +14,7 @@ import sys
 import time
 
 import pytest
-from engine_support import BLIND, GRASP, ISLANDS_DIR
+from engine_support import blind_variant, grasp_variant, small
 from llm_server import MessagesServer, Scripted
 
 from evo_aor.config import SearchConfig
@@ -32,28 +32,12 @@ def reply(code: str, n: int) -> Scripted:
 
 
 def variants() -> list[str]:
-    grasp = [GRASP.replace('"grasp_steps": (15, 5, 40)', f'"grasp_steps": ({16 + i}, 5, 40)') for i in range(3)]
-    blind = [BLIND.replace('"down_steps": (8, 1, 50)', f'"down_steps": ({9 + i}, 1, 50)') for i in range(3)]
-    return [v for pair in zip(grasp, blind, strict=True) for v in pair]
+    return [v for i in range(3) for v in (grasp_variant(16 + i), blind_variant(9 + i))]
 
 
 def config(**changes) -> SearchConfig:
-    base = dict(
-        task="lift",
-        islands=2,
-        mutator="llm",
-        budget=BUDGET,
-        workers=1,
-        search_seeds=3,
-        cascade_seeds=1,
-        selection_seeds=1,
-        held_out_seeds=0,
-        horizon=90,
-        migration_every=2,
-        failure_episodes=1,
-        islands_dir=str(ISLANDS_DIR),
-    )
-    return SearchConfig(**(base | changes))
+    settings = dict(mutator="llm", budget=BUDGET, workers=1, held_out_seeds=0, migration_every=2, failure_episodes=1)
+    return small(**(settings | changes))
 
 
 @pytest.fixture(scope="module")
