@@ -781,6 +781,12 @@ class Engine:
                     self._enqueue(Candidate(program_id, "final", "held_out"))
             self._save_state()
 
+    def utilisation(self) -> float | None:
+        """Share of the workers' time spent in episodes since this session started; None if none ran."""
+        if not self.busy_s:
+            return None
+        return self.busy_s / max((time.monotonic() - self.started) * self.config.workers, 1e-9)
+
     def held_out_progress(self) -> tuple[int, int]:
         """Held-out episodes finished so far and in all, once the finals have started."""
         done = self.db.count("evaluations", "split = 'held_out'")
@@ -814,7 +820,6 @@ class Engine:
         held_out = {p: self._score(p, "held_out") for p in self.meta if self._results(p, "held_out")}
         bests = [i.best for i in self.islands if i.best is not None]
         best = max(bests, key=lambda p: self._confirmed(p).admission_key) if bests else None
-        elapsed = time.monotonic() - self.started
         return Summary(
             run_dir=self.run_dir.path,
             stop_reason=self.stop_reason or "done",
@@ -825,7 +830,7 @@ class Engine:
             candidates=self.counters["proposals"],
             episodes=self._episodes_used(),
             saved_by_cascade=self.counters["saved_by_cascade"],
-            utilisation=self.busy_s / max(elapsed * self.config.workers, 1e-9) if self.busy_s else None,
+            utilisation=self.utilisation(),
             founder_best=self._best_founder(),
         )
 

@@ -21,7 +21,6 @@ class LiveView:
         self.quiet = quiet
         self._last_event = 0
         self._last_status = 0.0
-        self._started = time.monotonic()
         self._episodes_at_start = 0
 
     def say(self, line: str) -> None:
@@ -51,7 +50,7 @@ class LiveView:
                 self.say(line)
 
     def status_lines(self, engine) -> list[str]:
-        elapsed = max(time.monotonic() - self._started, 1e-9)
+        elapsed = max(time.monotonic() - engine.started, 1e-9)
         episodes = engine._episodes_used() - self._episodes_at_start
         rate = episodes / elapsed
         done = engine.counters["proposals"]
@@ -60,10 +59,9 @@ class LiveView:
         if done and rate > 0 and done < budget:
             per_candidate = max(episodes, 1) / max(done, 1)
             eta = f", ETA {((budget - done) * per_candidate / rate) / 60:.1f} min"
-        utilisation = engine.busy_s / (elapsed * engine.config.workers)
         lines = [
             f"candidates {done}/{budget}, episodes {engine._episodes_used()} ({rate:.2f}/s), "
-            f"workers {utilisation:.0%} busy, cascade saved {engine.counters['saved_by_cascade']}{eta}"
+            f"{busy_text(engine.utilisation())}, cascade saved {engine.counters['saved_by_cascade']}{eta}"
         ]
         if engine.finals_started:
             done, total = engine.held_out_progress()
@@ -90,11 +88,14 @@ class LiveView:
         self.log.close()
 
 
+def busy_text(utilisation: float | None) -> str:
+    return "no episodes this session" if utilisation is None else f"workers {utilisation:.0%} busy"
+
+
 def summary_lines(summary) -> list[str]:
-    busy = "no episodes this session" if summary.utilisation is None else f"workers {summary.utilisation:.0%} busy"
     lines = [
         f"{summary.candidates} candidates, {summary.episodes} search/selection episodes, "
-        f"{summary.saved_by_cascade} saved by the cascade, {busy}"
+        f"{summary.saved_by_cascade} saved by the cascade, {busy_text(summary.utilisation)}"
     ]
     if summary.best_program is not None:
         held = summary.held_out.get(summary.best_program)
