@@ -72,8 +72,7 @@ def prepare(out: Path, base: SearchConfig, arms: list[str], repeats: int, target
     manifest = out / analysis.ABLATION_MANIFEST
     if manifest.is_file():
         recorded = tomllib.loads(manifest.read_text()).get("search", {})
-        known = make_config(**recorded).comparable()
-        differing = sorted(k for k, v in base.comparable().items() if known.get(k) != v and k != "single_lineage")
+        differing = base.differences(make_config(**recorded), ignore=("single_lineage",))
         if differing:
             raise UsageError(f"{out} was made with other settings ({', '.join(differing)} differ)")
     elif out.exists() and any(out.iterdir()):

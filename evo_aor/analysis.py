@@ -23,7 +23,7 @@ import pandas as pd
 from evo_aor.paths import CHECKOUT, existing_path
 from evo_aor.results import Run, load
 from evo_aor.rundir import DATABASE_FILE
-from evo_aor.scoring import Score, SeedResult, dominant_failure
+from evo_aor.scoring import Score, SeedResult, descriptor
 from evo_aor.stats import wilson_interval
 
 NOT_CANDIDATES = ("founder", "migration", "reseed")  # programs the engine made itself, not proposals
@@ -293,9 +293,12 @@ def lineage(run: Run, program_id: int | None = None) -> pd.DataFrame:
 def descriptors(run: Run) -> dict[int, str]:
     """Per program: its behaviour descriptor, strategy family x dominant failure on the search seeds."""
     search = run.evaluations[run.evaluations["split"] == "search"]
-    failure = {int(p): dominant_failure(_seed_results(g)) for p, g in search.groupby("program_id")}
+    results = {int(p): _seed_results(g) for p, g in search.groupby("program_id")}
     return {
-        int(row.id): f"{row.family}|{failure.get(int(row.score_id), 'unscored')}" for row in run.programs.itertuples()
+        int(row.id): descriptor(row.family, results[int(row.score_id)])
+        if int(row.score_id) in results
+        else f"{row.family}|unscored"
+        for row in run.programs.itertuples()
     }
 
 

@@ -84,6 +84,11 @@ class SearchConfig:
             data.pop(key)
         return data
 
+    def differences(self, other: SearchConfig, ignore: tuple[str, ...] = ()) -> list[str]:
+        """The comparable settings in which `other` differs from this config, sorted."""
+        mine, theirs = self.comparable(), other.comparable()
+        return sorted(k for k, v in mine.items() if theirs[k] != v and k not in ignore)
+
 
 def load_config_file(path: str | Path) -> dict:
     """Settings from a TOML file; unknown keys are an error."""

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from evo_aor.config import SearchConfig
-from evo_aor.episode import EpisodeConfig
+from evo_aor.episode import episode_config_for
 from evo_aor.islands import (
     Island,
     SamplingConfig,
@@ -39,10 +39,9 @@ from evo_aor.live import LiveView
 from evo_aor.mutators.base import LineageEntry, MutationContext, Mutator, ProgramView, Proposal, TabuEntry
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.rundir import RunDirectory
-from evo_aor.sandbox.client import PolicyLimits
+from evo_aor.rundir import RunDirectory, program_frames_dir
 from evo_aor.sandbox.validate import ValidationError
-from evo_aor.scoring import Score, SeedResult, can_still_reach, dominant_failure, score_on
+from evo_aor.scoring import Score, SeedResult, can_still_reach, descriptor, score_on
 from evo_aor.workers import EpisodeJob, EpisodePool
 
 SPLITS = ("search", "selection", "held_out")
@@ -145,16 +144,7 @@ class Engine:
         self.mutator, self.pool, self.view = mutator, pool, view
         self.founder_files = founders
         self.splits = SeedSplits.for_config(self.config)
-        self.episode_config = EpisodeConfig(
-            horizon=self.config.horizon,
-            record_trace=False,
-            wall_limit_s=self.config.episode_wall_limit_s,
-            limits=PolicyLimits(
-                step_budget_ms=self.config.step_budget_ms,
-                step_hard_limit_s=self.config.step_hard_limit_s,
-                load_limit_s=self.config.policy_load_limit_s,
-            ),
-        )
+        self.episode_config = episode_config_for(self.config)
         self.sampling = SamplingConfig(
             method=self.config.selection,
             temperature=self.config.temperature,
@@ -926,7 +916,7 @@ class Engine:
         adds them to the run's episodes when it is recorded (a proposal lost in a kill is redone)."""
 
         def run(seeds: list[int]) -> list[EpisodeOutcome]:
-            frames_dir = self.run_dir.frames_dir / f"{program_id:05d}"
+            frames_dir = program_frames_dir(self.run_dir.path, program_id)
             source = self.run_dir.program_path(program_id).read_text()
             config = replace(self.episode_config, record_trace=True)
             jobs = [EpisodeJob(source, self.config.task, s, config, str(frames_dir)) for s in seeds]
@@ -1035,8 +1025,7 @@ class Engine:
         return Score.of(results)
 
     def _descriptor(self, program_id: int) -> str:
-        failure = dominant_failure(self._results(program_id, "search").values())
-        return f"{self.meta[program_id].family}|{failure}"
+        return descriptor(self.meta[program_id].family, self._results(program_id, "search").values())
 
     def _holder_of(self, code_hash: str) -> int | None:
         for program_id, meta in self.meta.items():

@@ -18,9 +18,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from evo_aor.config import SearchConfig
 from evo_aor.diagnostics import classify_failure, detect_oscillation
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
+from evo_aor.rundir import seed_frames_dir
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, PolicyProcess
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
 
@@ -41,6 +43,20 @@ class EpisodeConfig:
 
     def horizon_for(self, task: Task) -> int:
         return self.horizon if self.horizon is not None else task.default_horizon
+
+
+def episode_config_for(config: SearchConfig) -> EpisodeConfig:
+    """The episodes of a search: its horizon and time limits, no per-step trace."""
+    return EpisodeConfig(
+        horizon=config.horizon,
+        record_trace=False,
+        wall_limit_s=config.episode_wall_limit_s,
+        limits=PolicyLimits(
+            step_budget_ms=config.step_budget_ms,
+            step_hard_limit_s=config.step_hard_limit_s,
+            load_limit_s=config.policy_load_limit_s,
+        ),
+    )
 
 
 @dataclass(frozen=True)
@@ -96,7 +112,7 @@ class _EpisodeRunner:
     ):
         self.program, self.task, self.seed, self.config = program, task, seed, config
         self.on_step = on_step
-        self.frames_dir = frames_dir / f"seed{seed}" if frames_dir else None
+        self.frames_dir = seed_frames_dir(frames_dir, seed) if frames_dir else None
         self.sim = simulation_for(task, config.image_size)
         self.outcome = EpisodeOutcome(task=task.name, seed=seed, program_hash=program.code_hash, worker_pid=os.getpid())
         self.trace: list[dict] | None = [] if config.record_trace else None

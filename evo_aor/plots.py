@@ -11,6 +11,7 @@ import math
 import textwrap
 
 import numpy as np
+import pandas as pd
 from matplotlib.figure import Figure
 
 from evo_aor import analysis
@@ -85,11 +86,12 @@ def best_so_far(run: Run) -> Figure:
     return figure
 
 
-def lineage(run: Run, program_id: int | None = None) -> Figure:
+def lineage(run: Run, program_id: int | None = None, table: pd.DataFrame | None = None) -> Figure:
     """The ancestry of a program (default: the run's best), oldest at the top: one row per program with
     its mutation kind, search score, change against its parent and diagnosis; the first-parent line is
-    the left column, other parents (crossover partners) and their ancestors the column to its right."""
-    table = analysis.lineage(run, program_id)
+    the left column, other parents (crossover partners) and their ancestors the column to its right.
+    `table`: `analysis.lineage(run, program_id)` when the caller has it already."""
+    table = analysis.lineage(run, program_id) if table is None else table
     figure = Figure(figsize=(12, max(2.5, 0.55 * len(table) + 1.2)), layout="constrained")
     ax = figure.subplots()
     if table.empty:

@@ -22,8 +22,10 @@ import numpy as np
 from evo_aor.cli import ArgumentParser, UsageError, run_cli
 from evo_aor.episode import EpisodeConfig, StepView, run_episode
 from evo_aor.outcome import EpisodeOutcome
+from evo_aor.paths import existing_path
 from evo_aor.program import Program
 from evo_aor.results import episode_config, load
+from evo_aor.rundir import program_file
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, get_task
 from evo_aor.tasks.base import CONTROL_FREQ
 
@@ -50,16 +52,16 @@ def resolve(spec: str) -> ReplayTarget:
     run_dir, colon, program_id = spec.rpartition(":")
     if not colon or not program_id.isdigit():
         return ReplayTarget(Program.from_file(spec), Path(spec).name)
-    if not Path(run_dir).is_dir():
+    if not existing_path(run_dir).is_dir():
         raise UsageError(f"no such run directory: {run_dir}")
     run = load(run_dir)
     ids = set(int(i) for i in run.programs["id"])
     if int(program_id) not in ids:
         known = f"ids {min(ids)}-{max(ids)}" if ids else "it has no programs yet"
         raise UsageError(f"run {run_dir} has no program {program_id} ({known})")
-    source = (run.path / "programs" / f"{int(program_id):05d}.py").read_text()
+    program = Program.from_file(program_file(run.path, int(program_id)))
     label = f"{run.path.name}:{program_id}"
-    return ReplayTarget(Program(source, name=f"program {program_id}"), label, run.config["task"], episode_config(run))
+    return ReplayTarget(program, label, run.config["task"], episode_config(run))
 
 
 def short_features(features: dict | None, max_items: int = 12) -> list[str]:

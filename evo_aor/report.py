@@ -25,7 +25,9 @@ import pandas as pd
 
 from evo_aor import analysis, plots
 from evo_aor.cli import ArgumentParser, UsageError, run_cli
+from evo_aor.paths import existing_path
 from evo_aor.results import Run, episode_config, load
+from evo_aor.rundir import program_file, program_frames_dir, seed_frames_dir
 
 MAX_FRAMES_PER_EPISODE = 8
 SPLIT_ORDER = {"search": 0, "selection": 1, "held_out": 2}
@@ -88,7 +90,7 @@ def failed_episodes(run: Run, program_id: int, limit: int, workdir: Path) -> lis
     failed = failed.sort_values(["split", "seed"], key=lambda c: c.map(SPLIT_ORDER) if c.name == "split" else c)
     episodes = []
     for row in failed.head(limit).itertuples():
-        saved = [run.path / "frames" / f"{p:05d}" / f"seed{row.seed}" for p in (program_id, score_id)]
+        saved = [seed_frames_dir(program_frames_dir(run.path, p), int(row.seed)) for p in (program_id, score_id)]
         found = next((key_frames(d) for d in saved if d.is_dir() and key_frames(d)), ())
         rerun = not found
         if rerun:
@@ -100,13 +102,13 @@ def failed_episodes(run: Run, program_id: int, limit: int, workdir: Path) -> lis
 def _rerun_with_frames(run: Run, program_id: int, seed: int, workdir: Path) -> tuple[KeyFrame, ...]:
     from evo_aor.episode import run_episode  # the simulator stack, only when an episode must run
 
-    frames_dir = workdir / f"{program_id:05d}"
+    frames_dir = program_frames_dir(workdir, program_id)
     run_episode(_source(run, program_id), run.config["task"], seed, episode_config(run), frames_dir)
-    return key_frames(frames_dir / f"seed{seed}")
+    return key_frames(seed_frames_dir(frames_dir, seed))
 
 
 def _source(run: Run, program_id: int) -> str:
-    return (run.path / "programs" / f"{program_id:05d}.py").read_text()
+    return program_file(run.path, program_id).read_text()
 
 
 # == HTML pieces ==================================================================================
@@ -160,10 +162,11 @@ def render(run: Run, failures: int = 2) -> str:
     title = f"evo-aor run {run.path.name}"
     parts = [f"<h1>{html.escape(title)}</h1>", "<h2>Summary</h2>", _table_html(analysis.summary(run))]
     parts += ["<h2>Islands</h2>", _table_html(analysis.island_table(run))]
-    lineage_table = _table_html(analysis.lineage(run).drop(columns=["main_line", "rate"])) if best is not None else ""
+    lineage = analysis.lineage(run, best) if best is not None else None
+    lineage_html = _table_html(lineage.drop(columns=["main_line", "rate"])) if lineage is not None else ""
     sections = [
         ("Best so far", plots.best_so_far(run), ""),
-        ("Lineage of the best program", plots.lineage(run), lineage_table),
+        ("Lineage of the best program", plots.lineage(run, best, lineage), lineage_html),
         ("Diversity over time", plots.diversity(run), ""),
         ("Failure modes per generation", plots.failure_modes(run), ""),
         ("Timeline: migrations, restarts and other events", plots.timeline(run), ""),
@@ -199,7 +202,7 @@ def render(run: Run, failures: int = 2) -> str:
 def write_report(run_dir: str | Path, out: str | Path | None = None, failures: int = 2) -> Path:
     """Write the report of a run directory (default RUN_DIR/report.html); returns its path."""
     run = load(run_dir)
-    path = Path(out) if out else Path(run_dir) / "report.html"
+    path = Path(out) if out else run.path / "report.html"
     path.write_text(render(run, failures), encoding="utf-8")
     return path
 
@@ -214,7 +217,7 @@ def _parser() -> ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if not Path(args.run_dir).is_dir():
+    if not existing_path(args.run_dir).is_dir():
         raise UsageError(f"no such run directory: {args.run_dir}")
     if args.failures < 0:
         raise UsageError(f"--failures must be 0 or more, got {args.failures}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -89,18 +89,8 @@ def program_scores(run: Run, split: str = "search") -> pd.DataFrame:
 def episode_config(run: Run, horizon: int | None = None) -> EpisodeConfig:
     """The EpisodeConfig of the run's episodes (horizon and time limits, no per-step trace), to run one
     of its programs again for a report or a video; `horizon` overrides the run's."""
-    from evo_aor.episode import EpisodeConfig  # the simulator stack, only when an episode will run
-    from evo_aor.sandbox.client import PolicyLimits
+    from evo_aor.episode import episode_config_for  # the simulator stack, only when an episode will run
 
     known = {f.name for f in fields(SearchConfig)}
     config = make_config(**{k: v for k, v in run.config.items() if k in known})
-    return EpisodeConfig(
-        horizon=horizon if horizon is not None else config.horizon,
-        record_trace=False,
-        wall_limit_s=config.episode_wall_limit_s,
-        limits=PolicyLimits(
-            step_budget_ms=config.step_budget_ms,
-            step_hard_limit_s=config.step_hard_limit_s,
-            load_limit_s=config.policy_load_limit_s,
-        ),
-    )
+    return episode_config_for(config if horizon is None else replace(config, horizon=horizon))

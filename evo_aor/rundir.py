@@ -17,6 +17,21 @@ LOG_FILE = "search.log"
 LOCK_FILE = "run.lock"
 
 
+def program_file(run_path: Path, program_id: int) -> Path:
+    """Where a run keeps a program's source."""
+    return Path(run_path) / "programs" / f"{program_id:05d}.py"
+
+
+def program_frames_dir(run_path: Path, program_id: int) -> Path:
+    """Where a run keeps a program's key frames (one `seed<N>` folder per episode inside)."""
+    return Path(run_path) / "frames" / f"{program_id:05d}"
+
+
+def seed_frames_dir(frames_dir: Path, seed: int) -> Path:
+    """The folder of one episode's key frames inside a program's frames folder."""
+    return Path(frames_dir) / f"seed{seed}"
+
+
 @dataclass
 class RunDirectory:
     path: Path
@@ -36,7 +51,7 @@ class RunDirectory:
         return self.path / LOG_FILE
 
     def program_path(self, program_id: int) -> Path:
-        return self.programs_dir / f"{program_id:05d}.py"
+        return program_file(self.path, program_id)
 
     def close(self) -> None:
         self.db.close()
@@ -71,8 +86,8 @@ def open_run(path: str | Path, expected: SearchConfig | None = None) -> RunDirec
         raise ConfigError(f"{path} is not an evo-aor run (no {CONFIG_FILE} or {DATABASE_FILE})")
     config = make_config(**load_config_file(path / CONFIG_FILE))
     check_database(path / DATABASE_FILE)
-    if expected is not None and expected.comparable() != config.comparable():
-        differing = sorted(k for k, v in expected.comparable().items() if config.comparable()[k] != v)
+    differing = expected.differences(config) if expected is not None else []
+    if differing:
         raise ConfigError(f"{path} was run with a different config ({', '.join(differing)} differ)")
     _lock(path)
     return RunDirectory(path, config, RunDatabase(path / DATABASE_FILE))

@@ -173,6 +173,17 @@ def test_repeats_differ_in_seed_and_arms_share_it(tmp_path):
 # == bad input: one line, exit code 2 ===============================================================
 
 
+def test_report_and_replay_take_a_run_path_given_from_the_project_root(tmp_path, monkeypatch):
+    # As a user types it from the checkout, while the working directory is elsewhere (a notebook's).
+    monkeypatch.chdir(tmp_path)
+    example = "results/examples/inbox-lift"
+    out = tmp_path / "report.html"
+    assert run_cli(report.main, [example, "--failures", "0", "--out", str(out)]) == 0
+    assert "<h2>Summary</h2>" in out.read_text()
+    target = replay.resolve(f"{example}:6")
+    assert target.task == "lift" and target.label == "inbox-lift:6" and "class Controller" in target.program.source
+
+
 def test_report_bad_input(tmp_path, capsys):
     fails_cleanly(report.main, [str(tmp_path / "nope")], capsys, "no such run directory")
     fails_cleanly(report.main, [str(tmp_path)], capsys, "is not an evo-aor run")
