@@ -22,7 +22,7 @@ from evo_aor.config import SearchConfig
 from evo_aor.diagnostics import classify_failure, detect_oscillation
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.rundir import seed_frames_dir
+from evo_aor.rundir import key_frame_file_name, seed_frames_dir
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, PolicyProcess
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
 
@@ -276,7 +276,7 @@ class _EpisodeRunner:
         files = {}
         for camera in (AGENT_CAMERA, SIDE_CAMERA):
             rgb = self._agent_frame()[0] if camera == AGENT_CAMERA else self.sim.render(camera)[0]
-            path = self.frames_dir / f"{step:04d}_{why}_{_slug(phase)}_{camera}.png"
+            path = self.frames_dir / key_frame_file_name(step, why, phase, camera)
             cv2.imwrite(str(path), np.ascontiguousarray(rgb[:, :, ::-1]))
             files[camera] = str(path)
         estimated = {name: _position(features, f"{name}_pos") for name in state.object_positions}
@@ -401,7 +401,3 @@ def _position(features: dict | None, key: str) -> np.ndarray | None:
 
 def _lists(positions: dict[str, np.ndarray]) -> dict[str, list[float]]:
     return {name: [round(float(v), 5) for v in pos] for name, pos in positions.items()}
-
-
-def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() else "-" for c in text)[:24] or "phase"

@@ -27,7 +27,7 @@ from evo_aor import analysis, plots
 from evo_aor.cli import ArgumentParser, UsageError, run_cli
 from evo_aor.paths import existing_path
 from evo_aor.results import Run, episode_config, load
-from evo_aor.rundir import program_file, program_frames_dir, seed_frames_dir
+from evo_aor.rundir import parse_key_frame_file_name, program_file, program_frames_dir, seed_frames_dir
 
 MAX_FRAMES_PER_EPISODE = 8
 SPLIT_ORDER = {"search": 0, "selection": 1, "held_out": 2}
@@ -72,9 +72,8 @@ def key_frames(seed_dir: Path) -> tuple[KeyFrame, ...]:
     """The key frames saved by `run_episode(..., frames_dir)` in one seed's directory, by step."""
     pairs: dict[tuple[int, str, str], dict[str, Path]] = {}
     for path in seed_dir.glob("*.png"):
-        stem, camera = path.stem.rsplit("_", 1)
-        step, why, phase = stem.split("_", 2)
-        pairs.setdefault((int(step), why, phase), {})[camera] = path
+        step, why, phase, camera = parse_key_frame_file_name(path.name)
+        pairs.setdefault((step, why, phase), {})[camera] = path
     return tuple(
         KeyFrame(step, why, phase, views["agentview"], views["side"])
         for (step, why, phase), views in sorted(pairs.items())

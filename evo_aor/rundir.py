@@ -32,6 +32,19 @@ def seed_frames_dir(frames_dir: Path, seed: int) -> Path:
     return Path(frames_dir) / f"seed{seed}"
 
 
+def key_frame_file_name(step: int, why: str, phase: str, camera: str) -> str:
+    """The PNG name of one key frame; `parse_key_frame_file_name` reads it back."""
+    slug = "".join(c if c.isalnum() else "-" for c in phase)[:24] or "phase"
+    return f"{step:04d}_{why}_{slug}_{camera}.png"
+
+
+def parse_key_frame_file_name(name: str) -> tuple[int, str, str, str]:
+    """(step, why, phase slug, camera) from a name made by `key_frame_file_name`."""
+    stem, camera = Path(name).stem.rsplit("_", 1)
+    step, why, phase = stem.split("_", 2)
+    return int(step), why, phase, camera
+
+
 @dataclass
 class RunDirectory:
     path: Path

@@ -138,14 +138,10 @@ def blob_points(
     if keep.sum() < min_points:
         return None
     rows, cols, points = rows[keep], cols[keep], points[keep]
-    kept = np.zeros(mask.shape[:2], np.uint8)
-    kept[rows, cols] = 1
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(kept, connectivity=8)
-    if count <= 1:
-        return None
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    points = points[labels[rows, cols] == best]
-    return points if len(points) >= min_points else None
+    kept = np.zeros(mask.shape[:2], bool)
+    kept[rows, cols] = True
+    blob = largest_component(kept, min_area=min_points)
+    return None if blob is None else points[blob[rows, cols]]
 
 
 def top_face(points: np.ndarray, tolerance: float = 0.006, percentile: float = 90.0) -> tuple[float, np.ndarray]:

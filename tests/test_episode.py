@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,6 +13,7 @@ from support import fixture_program
 
 from evo_aor.episode import EpisodeConfig, run_episode
 from evo_aor.outcome import EpisodeOutcome
+from evo_aor.rundir import parse_key_frame_file_name
 from evo_aor.sandbox.client import PolicyLimits
 from evo_aor.workers import Backend, EpisodeJob, run_jobs
 
@@ -93,9 +95,11 @@ def test_key_frames_are_written_at_phase_changes_and_the_last_step(tmp_path):
     assert whys.count("phase") == len(outcome.phase_log) - 1
     for frame in outcome.key_frames:
         assert set(frame["files"]) == {"agentview", "side"}
-        for path in frame["files"].values():
+        for camera, path in frame["files"].items():
             image = cv2.imread(path)
             assert image is not None and image.shape == (256, 256, 3)
+            step, why, _, named_camera = parse_key_frame_file_name(Path(path).name)  # what the report reads
+            assert (step, why, named_camera) == (frame["step"], frame["why"], camera)
         assert set(frame["true"]) == {"cube"}
     assert outcome.key_frames[-1]["step"] == outcome.steps
 
