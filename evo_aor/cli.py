@@ -1,4 +1,6 @@
-"""Shared command-line plumbing: one-line errors with exit code 2 instead of tracebacks."""
+"""Shared command-line plumbing: secrets taken out of the environment first, then one-line errors
+with exit code 2 instead of tracebacks. Light on purpose: a command imports the simulator only after
+`run_cli` has started."""
 
 from __future__ import annotations
 
@@ -7,13 +9,10 @@ import sys
 from collections.abc import Callable
 
 from evo_aor.config import ConfigError
-from evo_aor.program import ValidationError
+from evo_aor.errors import PromptError, UnknownTaskError, UsageError
+from evo_aor.sandbox.validate import ValidationError
+from evo_aor.secrets import API_KEYS, hold_secret
 from evo_aor.seeds import SeedRangeError
-from evo_aor.tasks import UnknownTaskError
-
-
-class UsageError(ValueError):
-    """Bad input from the user; the message is shown as is."""
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -23,11 +22,22 @@ class ArgumentParser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-INPUT_ERRORS = (UsageError, ConfigError, ValidationError, SeedRangeError, UnknownTaskError, FileNotFoundError)
+INPUT_ERRORS = (
+    UsageError,
+    ConfigError,
+    ValidationError,
+    SeedRangeError,
+    UnknownTaskError,
+    PromptError,
+    FileNotFoundError,
+)
 
 
 def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
-    """Run `main`; bad input becomes `error: <one line>` on stderr and exit code 2."""
+    """Run `main`; bad input becomes `error: <one line>` on stderr and exit code 2. API keys leave
+    the environment first, before any library can start a process that would inherit them."""
+    for name in API_KEYS:
+        hold_secret(name)
     try:
         return main(argv)
     except INPUT_ERRORS as error:

@@ -8,14 +8,11 @@ from pathlib import Path
 
 from evo_aor import program as program_module
 from evo_aor import vision
+from evo_aor.errors import PromptError
 from evo_aor.paths import data_dir
 from evo_aor.tasks import Task
 
 TEMPLATES = ("system", "reflect", "crossover", "explore", "repair")
-
-
-class PromptError(ValueError):
-    pass
 
 
 class Prompts:

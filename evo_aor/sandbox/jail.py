@@ -21,16 +21,22 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-# Both find their native libraries at import (pyseccomp even runs gcc), so import them before the
-# jail closes; a missing one makes its layer "unavailable", not the process fail.
-try:
-    import landlock
-except ImportError:  # pragma: no cover - depends on the machine
-    landlock = None
-try:
-    import pyseccomp as seccomp
-except (ImportError, OSError):  # pragma: no cover
-    seccomp = None
+
+def _native_modules() -> tuple[object | None, object | None]:
+    """landlock and pyseccomp, imported only by the process about to jail itself: both find their
+    native libraries at import (pyseccomp even runs gcc), so before any layer closes, and never in a
+    search process, whose environment may still hold a key. A missing one makes its layer
+    "unavailable", not the process fail."""
+    try:
+        import landlock
+    except ImportError:  # pragma: no cover - depends on the machine
+        landlock = None
+    try:
+        import pyseccomp as seccomp
+    except (ImportError, OSError):  # pragma: no cover
+        seccomp = None
+    return landlock, seccomp
+
 
 CLONE_NEWNET = 0x40000000
 CLONE_THREAD = 0x00010000
@@ -153,10 +159,11 @@ def readable_paths() -> list[str]:
 
 def apply_jail(limits: JailLimits) -> dict[str, str]:
     """Close the process in; returns {layer: "on" | "off" | "unavailable: why"}."""
+    landlock, seccomp = _native_modules()
     report = {"rlimits": _apply_rlimits(limits)}
     report["netns"] = _enter_network_namespace() if limits.network_namespace else "off"
-    report["landlock"] = _apply_landlock() if limits.landlock else "off"
-    report["seccomp"] = _apply_seccomp() if limits.seccomp else "off"
+    report["landlock"] = _apply_landlock(landlock) if limits.landlock else "off"
+    report["seccomp"] = _apply_seccomp(seccomp) if limits.seccomp else "off"
     return report
 
 
@@ -182,7 +189,7 @@ def _enter_network_namespace() -> str:
     return "on"
 
 
-def _apply_landlock() -> str:
+def _apply_landlock(landlock) -> str:
     if landlock is None:
         return "unavailable: the landlock package is not installed"
     try:
@@ -197,7 +204,7 @@ def _apply_landlock() -> str:
     return "on"
 
 
-def _apply_seccomp() -> str:
+def _apply_seccomp(seccomp) -> str:
     if seccomp is None:
         return "unavailable: pyseccomp or libseccomp is not installed"
     try:

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
+from evo_aor.errors import UnknownTaskError
 from evo_aor.tasks.base import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task
 from evo_aor.tasks.lift import Lift
 from evo_aor.tasks.pick_place_can import PickPlaceCan
 from evo_aor.tasks.stack import Stack
 
 TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Lift, PickPlaceCan, Stack)}
-
-
-class UnknownTaskError(ValueError):
-    pass
 
 
 def get_task(name: str) -> Task:
