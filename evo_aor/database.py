@@ -105,7 +105,8 @@ class RunDatabase:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self._connection = sqlite3.connect(self.path, timeout=30, isolation_level=None)
+        # check_same_thread: only the thread that opened it may use it (proposal threads get plain data).
+        self._connection = sqlite3.connect(self.path, timeout=30, isolation_level=None, check_same_thread=True)
         self._connection.row_factory = sqlite3.Row
         self._connection.execute("PRAGMA journal_mode=WAL")
         self._connection.execute("PRAGMA synchronous=NORMAL")
@@ -244,6 +245,16 @@ class RunDatabase:
 
     def count(self, table: str, where: str = "1", params: tuple = ()) -> int:
         return int(self._connection.execute(f"SELECT COUNT(*) FROM {table} WHERE {where}", params).fetchone()[0])
+
+    def call_totals(self) -> dict[str, float]:
+        """LLM calls of the run: how many, their tokens and their cost."""
+        row = self._connection.execute(
+            "SELECT COUNT(*) AS calls, COALESCE(SUM(input_tokens), 0) AS input_tokens,"
+            " COALESCE(SUM(output_tokens), 0) AS output_tokens, COALESCE(SUM(cache_read_tokens), 0)"
+            " AS cache_read_tokens, COALESCE(SUM(cache_write_tokens), 0) AS cache_write_tokens,"
+            " COALESCE(SUM(cost_usd), 0) AS cost_usd FROM calls"
+        ).fetchone()
+        return dict(row)
 
     def total_cost(self) -> float:
         return float(self._connection.execute("SELECT COALESCE(SUM(cost_usd), 0) FROM calls").fetchone()[0])

@@ -7,14 +7,19 @@ A candidate moves through stages, each a set of seeded episodes:
             archive cell) -> decided
   finals:   held_out (scored once at the end; never shown to a mutator)
 Episodes run on the pool's workers while the mutator (possibly in threads) makes the next
-proposals. The engine thread alone touches the database; every decision is written together with
-the state snapshot, so a resume continues exactly where a kill left off.
+proposals. A proposal first has its evidence episodes (the parent re-run with key frames on the
+seeds the mutator asks for) run on the workers like any other episode; then it gets a context of
+plain data, its budget share included, and may run in a thread. The engine thread alone touches the
+database (its connection refuses other threads); every decision is written together with the state
+snapshot, so a resume continues exactly where a kill left off.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
+import traceback
 from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
@@ -36,7 +41,16 @@ from evo_aor.islands import (
     worse_half,
 )
 from evo_aor.live import LiveView
-from evo_aor.mutators.base import LineageEntry, MutationContext, Mutator, ProgramView, Proposal, TabuEntry
+from evo_aor.mutators.base import (
+    LineageEntry,
+    MutationContext,
+    Mutator,
+    MutatorFatal,
+    ProgramView,
+    Proposal,
+    ProposalBudget,
+    TabuEntry,
+)
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.rundir import RunDirectory, program_frames_dir
@@ -109,6 +123,20 @@ class Candidate:
         return {"program_id": self.program_id, "role": self.role, "stage": self.stage}
 
 
+@dataclass
+class Preparing:
+    """A proposal waiting for its evidence episodes: the parent re-run with key frames."""
+
+    context: MutationContext
+    seeds: list[int]
+    queued: list[int]
+    outcomes: dict[int, EpisodeOutcome] = field(default_factory=dict)
+
+
+EVIDENCE = "evidence"  # the split name of an evidence episode while it runs (never stored)
+FAILURES_TO_STOP = 3  # proposals in a row that failed for the same reason stop the run
+
+
 @dataclass(frozen=True)
 class RunningEpisode:
     program_id: int
@@ -116,6 +144,7 @@ class RunningEpisode:
     seed: int
     submitted: float
     attempt: int
+    serial: int  # unique in this session: two evidence runs of one parent and seed may overlap
 
 
 @dataclass
@@ -133,6 +162,9 @@ class Summary:
     saved_by_cascade: int
     utilisation: float | None  # share of worker time spent in episodes this session; None if none ran
     founder_best: int | None
+    children: int = 0  # candidates that were programs (evaluated, stopped, duplicate or rejected)
+    failed: str | None = None  # why the run could not go on (then it exits with code 1)
+    llm: dict = field(default_factory=dict)  # calls, tokens and cost of the whole run (RunDatabase.call_totals)
 
 
 class Engine:
@@ -158,7 +190,10 @@ class Engine:
         self.islands: list[Island] = []
         self.candidates: dict[int, Candidate] = {}
         self.running: dict[Future, RunningEpisode] = {}
-        self.proposals: dict[Future, tuple[int, MutationContext, list[int]]] = {}
+        self.preparing: list[Preparing] = []
+        self.serials = itertools.count()
+        self.evidence_running: dict[Future, Preparing] = {}
+        self.proposals: dict[Future, MutationContext] = {}
         self.threads = ThreadPoolExecutor(max_workers=self.config.proposals_in_flight, thread_name_prefix="propose")
         self.counters = {"proposals": 0, "saved_by_cascade": 0, "extra_episodes": 0, "migrations": 0, "restarts": 0}
         self.explore_next: set[int] = set()
@@ -166,6 +201,8 @@ class Engine:
         self.busy_s = 0.0
         self.started = time.monotonic()
         self.stop_reason: str | None = None
+        self.failed: str | None = None
+        self.recent_failures: list[str | None] = []  # the latest proposals' failure categories
         self.finals_started = False
 
     # == the run ===============================================================================
@@ -184,6 +221,10 @@ class Engine:
             raise
         finally:
             self.threads.shutdown(wait=False, cancel_futures=True)
+        if self.config.budget and not self._children() and self.failed is None:
+            dropped = [row["message"] for row in self.db.events() if row["kind"] in ("dropped", "rejection")]
+            why = dropped[-1] if dropped else f"the run stopped first ({self.stop_reason})"
+            self._fail(f"no child was made: {why}")
         summary = self._summary()
         self.view.finish(summary)
         return summary
@@ -192,12 +233,12 @@ class Engine:
         while True:
             self._start_proposals()
             self._submit_episodes()
-            if not self.running and not self.proposals:
+            if not self.running and not self.proposals and not self.preparing:
                 if self.candidates:
                     # Work remains but none can be submitted: only the episode budget stops that.
                     self._stop_unfinished()
                     continue
-                if not self.finals_started:
+                if not self.finals_started and not self.failed:
                     self._start_finals()
                     continue
                 return
@@ -282,18 +323,30 @@ class Engine:
 
     def _start_proposals(self) -> None:
         while self._may_propose():
-            island = self._next_island()
-            spent: list[int] = []
-            context = self._context(island, spent)
-            if self.mutator.concurrent and not self.sequential:
-                future = self.threads.submit(self.mutator.propose, context)
-            else:
-                future = Future()
-                try:
-                    future.set_result(self.mutator.propose(context))
-                except Exception as error:  # a mutator bug must not take the run down
-                    future.set_exception(error)
-            self.proposals[future] = (island.index, context, spent)
+            context = self._context(self._next_island())
+            seeds = list(self.mutator.evidence_seeds(context))
+            preparing = Preparing(context, seeds, queued=list(seeds))
+            self.preparing.append(preparing)
+            if not seeds:
+                self._launch(preparing)
+
+    def _launch(self, preparing: Preparing) -> None:
+        """Hand a prepared context to the mutator: in a thread if it is slow, else right here."""
+        self.preparing.remove(preparing)
+        context = replace(preparing.context, evidence=tuple(preparing.outcomes[s] for s in preparing.seeds))
+        if self.mutator.concurrent and not self.sequential:
+            future = self.threads.submit(self.mutator.propose, context)
+        else:
+            future = Future()
+            try:
+                future.set_result(self.mutator.propose(context))
+            except Exception as error:  # a mutator bug must not take the run down
+                future.set_exception(error)
+        self.proposals[future] = context
+
+    def _in_flight(self) -> list[MutationContext]:
+        """Contexts of the proposals started and not yet recorded (preparing or proposing)."""
+        return [p.context for p in self.preparing] + list(self.proposals.values())
 
     def _may_propose(self) -> bool:
         if self.stop_reason or self.finals_started:
@@ -304,34 +357,56 @@ class Engine:
         if reason:
             self._stop(reason)
             return False
-        in_flight = len(self.proposals) + sum(c.role == "child" for c in self.candidates.values())
+        proposing = len(self._in_flight())
+        in_flight = proposing + sum(c.role == "child" for c in self.candidates.values())
         if self.sequential or not self.mutator.overlap:
             return in_flight == 0
-        limit = self.config.proposals_in_flight if self.mutator.concurrent else 1
-        return len(self.proposals) < limit and in_flight < self.config.workers + 1
+        return proposing < self._proposal_slots() and in_flight < self.config.workers + 1
+
+    def _proposal_slots(self) -> int:
+        return self.config.proposals_in_flight if self.mutator.concurrent else 1
 
     def _budget_reached(self) -> str | None:
+        """Why no proposal may start now and none ever will again (None: one may, or it may once the
+        proposals in flight are recorded and give back the budget they did not use)."""
         config = self.config
-        if self.counters["proposals"] + len(self.proposals) >= config.budget:
+        if self.counters["proposals"] + len(self._in_flight()) >= config.budget:
             return f"budget of {config.budget} candidates reached"
         if config.max_episodes is not None and self._episodes_used() >= config.max_episodes:
             return f"max-episodes {config.max_episodes} reached"
-        calls = self.db.count("calls")
-        if config.max_llm_calls is not None and calls >= config.max_llm_calls:
-            return f"max-llm-calls {config.max_llm_calls} reached"
-        if config.max_cost_usd is not None and self.db.total_cost() >= config.max_cost_usd:
+        budget = self._budget_share()
+        if budget.llm_calls == 0 or (budget.cost_usd is not None and budget.cost_usd <= 0):
+            if self._in_flight():
+                return None  # wait: they may leave some of their share unused
+            if budget.llm_calls == 0:
+                return f"max-llm-calls {config.max_llm_calls} reached"
             return f"max-cost-usd {config.max_cost_usd:g} reached"
         return None
+
+    def _budget_share(self) -> ProposalBudget:
+        """What the next proposal may spend: the run's limits less what was spent and what the
+        proposals in flight hold. Calls: as many as one proposal makes, at most; cost: an equal share
+        of what is left among the proposal slots still free."""
+        if not self.mutator.calls_per_proposal:
+            return ProposalBudget()
+        config, held = self.config, [c.budget for c in self._in_flight()]
+        calls = cost = None
+        if config.max_llm_calls is not None:
+            left = config.max_llm_calls - self.db.count("calls") - sum(b.llm_calls or 0 for b in held)
+            calls = max(0, min(left, self.mutator.calls_per_proposal))
+        if config.max_cost_usd is not None:
+            left = config.max_cost_usd - self.db.total_cost() - sum(b.cost_usd or 0.0 for b in held)
+            cost = max(0.0, left) / max(1, self._proposal_slots() - len(held))
+        return ProposalBudget(llm_calls=calls, cost_usd=cost)
 
     def _episodes_used(self) -> int:
         counted = self.db.count("evaluations", "split != 'held_out'")
         running = sum(1 for r in self.running.values() if r.split != "held_out")
-        in_proposals = sum(sum(spent) for _, _, spent in self.proposals.values())
-        return counted + running + self.counters["extra_episodes"] + in_proposals
+        return counted + running + self.counters["extra_episodes"]
 
     def _next_island(self) -> Island:
         """Round-robin: the island with the fewest children decided or in flight goes next."""
-        in_flight = [context.island for _, context, _ in self.proposals.values()]
+        in_flight = [context.island for context in self._in_flight()]
         in_flight += [self.meta[c.program_id].island for c in self.candidates.values() if c.role == "child"]
         return min(self.islands, key=lambda island: (island.generation + in_flight.count(island.index), island.index))
 
@@ -339,7 +414,7 @@ class Engine:
         """Decisions draw from generators keyed by what they decide, so a resume repeats them."""
         return np.random.default_rng([self.config.seed, island, generation, sum(map(ord, purpose))])
 
-    def _context(self, island: Island, spent: list[int]) -> MutationContext:
+    def _context(self, island: Island) -> MutationContext:
         rng = self._rng("parent", island.index, island.generation)
         search = {m: self._score(m, "search") for m in island.members}
         if self.config.single_lineage or island.best is None:
@@ -362,8 +437,7 @@ class Engine:
             stagnation=island.stagnation,
             island_best=self._confirmed(island.best) if island.best is not None else None,
             run_dir=self.run_dir.path,
-            episodes_with_frames=self._frames_runner(parent_id, spent),
-            may_call=lambda: self._budget_reached() is None,
+            budget=self._budget_share(),
         )
 
     def _kind(self, island: Island, rng: np.random.Generator) -> str:
@@ -384,16 +458,15 @@ class Engine:
         return int(pool[rng.integers(len(pool))]) if pool else None
 
     def _on_proposal(self, future: Future) -> None:
-        island_index, context, spent = self.proposals.pop(future)
-        island = self.islands[island_index]
+        context = self.proposals.pop(future)
+        island = self.islands[context.island]
         try:
             proposal: Proposal = future.result()
-        except Exception as error:
-            proposal = Proposal(None, context.kind, self.mutator.name, reason=f"mutator failed: {error}")
-        self.explore_next.discard(island_index)
+        except Exception as error:  # a mutator bug must not take the run down: it is recorded, loudly
+            proposal = self._mutator_error(context, error)
+        self.explore_next.discard(context.island)
         with self.db.transaction():
             self.counters["proposals"] += 1
-            self.counters["extra_episodes"] += sum(spent)
             program_id = self._record_proposal(proposal, context)
             if program_id is None or self.meta[program_id].status != "evaluating":
                 island.generation += 1
@@ -401,6 +474,41 @@ class Engine:
                 self.mutator.feedback(proposal, None, context.parent.score)
                 self._after_generation(island)
             self._save_state()
+        self._check_failures(proposal)
+
+    def _mutator_error(self, context: MutationContext, error: Exception) -> Proposal:
+        """The proposal a mutator's exception stands for; the traceback goes to the events and log."""
+        line = " ".join(f"{type(error).__name__}: {error}".split())[:300]
+        self.db.add_event(
+            "mutator_error",
+            f"{context.kind} proposal raised {line}",
+            context.island,
+            context.parent.id,
+            traceback="".join(traceback.format_exception(error)),
+        )
+        if isinstance(error, MutatorFatal):
+            self._fail(" ".join(str(error).split()))
+        return Proposal(
+            None, context.kind, self.mutator.name, reason=f"mutator failed: {line}", failure=type(error).__name__
+        )
+
+    def _check_failures(self, proposal: Proposal) -> None:
+        """Stop the run when its latest proposals all failed for one reason, or the budget cannot pay."""
+        if proposal.over_budget == "cost_usd":
+            return self._stop(f"max-cost-usd {self.config.max_cost_usd:g} reached: {proposal.reason}")
+        if proposal.over_budget == "llm_calls":
+            return self._stop(f"max-llm-calls {self.config.max_llm_calls} reached")
+        self.recent_failures = (self.recent_failures + [proposal.failure])[-FAILURES_TO_STOP:]
+        latest = set(self.recent_failures)
+        if len(self.recent_failures) == FAILURES_TO_STOP and len(latest) == 1 and None not in latest:
+            self._fail(f"{FAILURES_TO_STOP} proposals in a row failed ({proposal.failure}): {proposal.reason}")
+
+    def _fail(self, reason: str) -> None:
+        """The run cannot go on: no more proposals, no finals; it ends with this reason and exit code 1."""
+        if self.failed is None:
+            self.failed = reason
+            self.db.add_event("failed", reason)
+            self._stop(f"failed: {reason}")
 
     def _record_proposal(self, proposal: Proposal, context: MutationContext) -> int | None:
         """Store a proposal's calls and child; returns the child's id (None if there is no child)."""
@@ -467,6 +575,14 @@ class Engine:
 
     def _submit_episodes(self) -> None:
         capacity = self.config.workers + (0 if self.sequential else 1)
+        for preparing in list(self.preparing):  # first: a proposal (maybe an LLM call) waits on them
+            while preparing.queued and len(self.running) < capacity:
+                if self._episode_budget_left() <= 0:  # the proposal goes ahead with what it has
+                    preparing.seeds = [s for s in preparing.seeds if s not in preparing.queued]
+                    preparing.queued = []
+                    self._launch_ready()
+                    return
+                self._submit(preparing.context.parent.id, EVIDENCE, preparing.queued.pop(0), attempt=0)
         for candidate in sorted(self.candidates.values(), key=_priority):
             while candidate.queued and len(self.running) < capacity:
                 if candidate.split != "held_out" and self._episode_budget_left() <= 0:
@@ -482,11 +598,31 @@ class Engine:
 
     def _submit(self, program_id: int, split: str, seed: int, attempt: int) -> None:
         source = self.run_dir.program_path(program_id).read_text()
-        episode = RunningEpisode(program_id, split, seed, time.monotonic(), attempt)
+        episode = RunningEpisode(program_id, split, seed, time.monotonic(), attempt, next(self.serials))
         heartbeat = self._heartbeat(episode)
         heartbeat.unlink(missing_ok=True)  # its clock starts when a worker picks the job up
-        job = EpisodeJob(source, self.config.task, seed, self.episode_config, heartbeat=str(heartbeat))
+        config, frames = self.episode_config, None
+        if split == EVIDENCE:  # key frames and the per-step trace, for the mutator's prompt
+            config = replace(config, record_trace=True)
+            frames = str(program_frames_dir(self.run_dir.path, program_id))
+        job = EpisodeJob(source, self.config.task, seed, config, frames, heartbeat=str(heartbeat))
         self.running[self.pool.submit(job)] = episode
+
+    def _on_evidence(self, episode: RunningEpisode, outcome: EpisodeOutcome) -> None:
+        """An evidence episode is back: its proposal starts once all of them are."""
+        self.counters["extra_episodes"] += 1
+        self._save_state()
+        for preparing in self.preparing:
+            wanted = episode.seed in preparing.seeds and episode.seed not in preparing.outcomes
+            if preparing.context.parent.id == episode.program_id and wanted:
+                preparing.outcomes[episode.seed] = outcome
+                break
+        self._launch_ready()
+
+    def _launch_ready(self) -> None:
+        for preparing in list(self.preparing):
+            if not preparing.queued and all(seed in preparing.outcomes for seed in preparing.seeds):
+                self._launch(preparing)
 
     def _on_episode(self, future: Future) -> None:
         episode = self.running.pop(future)
@@ -506,6 +642,8 @@ class Engine:
                 return
             outcome = _lost_episode(self.config.task, episode.seed, f"worker died twice: {reason}", "crash")
         self.busy_s += outcome.wall_s
+        if episode.split == EVIDENCE:
+            return self._on_evidence(episode, outcome)
         candidate = self.candidates.get(episode.program_id)
         with self.db.transaction():
             origin = self.meta[episode.program_id].origin
@@ -543,7 +681,8 @@ class Engine:
             self.running[failed] = episode
 
     def _heartbeat(self, episode: RunningEpisode) -> Path:
-        return self.run_dir.path / "heartbeats" / f"{episode.program_id}-{episode.split}-{episode.seed}"
+        name = f"{episode.program_id}-{episode.split}-{episode.seed}-{episode.serial}"
+        return self.run_dir.path / "heartbeats" / name
 
     # == stage transitions and decisions ======================================================================
 
@@ -822,7 +961,13 @@ class Engine:
             saved_by_cascade=self.counters["saved_by_cascade"],
             utilisation=self.utilisation(),
             founder_best=self._best_founder(),
+            children=self._children(),
+            failed=self.failed,
+            llm=self.db.call_totals() if self.mutator.calls_per_proposal else {},
         )
+
+    def _children(self) -> int:
+        return sum(1 for m in self.meta.values() if m.kind not in ("founder", *COPY_KINDS))
 
     # == views for mutators and the live view =======================================================
 
@@ -910,21 +1055,6 @@ class Engine:
             TabuEntry(island, family, self.meta[p].strategy, self._score(p, "search"))
             for (island, family), p in sorted(best.items())
         )
-
-    def _frames_runner(self, program_id: int, spent: list[int]):
-        """Re-run a program on some seeds with key frames; `spent` counts them for the proposal, which
-        adds them to the run's episodes when it is recorded (a proposal lost in a kill is redone)."""
-
-        def run(seeds: list[int]) -> list[EpisodeOutcome]:
-            frames_dir = program_frames_dir(self.run_dir.path, program_id)
-            source = self.run_dir.program_path(program_id).read_text()
-            config = replace(self.episode_config, record_trace=True)
-            jobs = [EpisodeJob(source, self.config.task, s, config, str(frames_dir)) for s in seeds]
-            spent.append(len(jobs))
-            futures = [self.pool.submit(job) for job in jobs]
-            return [f.result() for f in futures]
-
-        return run
 
     # == bookkeeping ============================================================================
 

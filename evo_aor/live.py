@@ -7,6 +7,7 @@ mutation, plus episodes per second, worker utilisation and an ETA.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -23,9 +24,10 @@ class LiveView:
         self._last_status = 0.0
         self._episodes_at_start = 0
 
-    def say(self, line: str) -> None:
+    def say(self, line: str, log_only: str = "") -> None:
+        """Print `line` and log it; `log_only` (a traceback, say) goes to the log file alone."""
         stamp = time.strftime("%H:%M:%S")
-        self.log.write(f"{stamp} {line}\n")
+        self.log.write(f"{stamp} {line}\n{log_only}")
         self.log.flush()
         if not self.quiet:
             print(f"[{stamp}] {line}", file=self.stream, flush=True)
@@ -63,6 +65,8 @@ class LiveView:
             f"candidates {done}/{budget}, episodes {engine._episodes_used()} ({rate:.2f}/s), "
             f"{busy_text(engine.utilisation())}, cascade saved {engine.counters['saved_by_cascade']}{eta}"
         ]
+        if engine.mutator.calls_per_proposal:
+            lines.append("LLM: " + llm_text(engine.db.call_totals(), engine._children()))
         if engine.finals_started:
             done, total = engine.held_out_progress()
             lines.append(f"held-out: {done}/{total} episodes of the final programs")
@@ -79,7 +83,8 @@ class LiveView:
         for row in engine.db.events():
             if row["id"] > self._last_event:
                 self._last_event = row["id"]
-                self.say(f"{row['kind']}: {row['message']}")
+                detail = json.loads(row["detail"] or "{}")
+                self.say(f"{row['kind']}: {row['message']}", detail.get("traceback", ""))
 
     def finish(self, summary) -> None:
         self.say(f"stopped: {summary.stop_reason}")
@@ -92,11 +97,25 @@ def busy_text(utilisation: float | None) -> str:
     return "no episodes this session" if utilisation is None else f"workers {utilisation:.0%} busy"
 
 
+def llm_text(totals: dict, children: int) -> str:
+    """Calls, tokens and cost of the LLM so far, and per child made."""
+    text = (
+        f"{totals['calls']} call(s), {totals['input_tokens']:,} input tokens "
+        f"(+{totals['cache_read_tokens']:,} cache read, +{totals['cache_write_tokens']:,} cache write), "
+        f"{totals['output_tokens']:,} output, ${totals['cost_usd']:.4f}"
+    )
+    if children:
+        text += f" (${totals['cost_usd'] / children:.4f} and {totals['calls'] / children:.1f} call(s) per child)"
+    return text
+
+
 def summary_lines(summary) -> list[str]:
     lines = [
         f"{summary.candidates} candidates, {summary.episodes} search/selection episodes, "
         f"{summary.saved_by_cascade} saved by the cascade, {busy_text(summary.utilisation)}"
     ]
+    if summary.llm:
+        lines.append("LLM: " + llm_text(summary.llm, summary.children))
     if summary.best_program is not None:
         held = summary.held_out.get(summary.best_program)
         held_text = held.text() if held else "not scored"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -88,6 +89,18 @@ def create_run(
     _lock(path)
     (path / CONFIG_FILE).write_text(config.to_toml())
     return RunDirectory(path, config, RunDatabase(path / DATABASE_FILE))
+
+
+def discard_run(path: Path, keep_folder: bool) -> None:
+    """Remove a run that never evaluated anything: its folder, or only what the run wrote into a
+    folder that was there before it."""
+    if not keep_folder:
+        shutil.rmtree(path, ignore_errors=True)
+        return
+    for name in (CONFIG_FILE, DATABASE_FILE, f"{DATABASE_FILE}-wal", f"{DATABASE_FILE}-shm", LOG_FILE, LOCK_FILE):
+        (path / name).unlink(missing_ok=True)
+    for name in ("programs", "heartbeats", "inbox", "frames", "sheets"):
+        shutil.rmtree(path / name, ignore_errors=True)
 
 
 def open_run(path: str | Path, expected: SearchConfig | None = None) -> RunDirectory:

@@ -3,28 +3,31 @@
     python -m evo_aor.search stack [--islands 4] [--mutator tune|llm] [--llm anthropic|inbox|replay:DIR]
         [--budget N] [--workers 2] [--out DIR] [--resume DIR] [--config FILE.toml] [--single-lineage]
 
-With no API key and no explicit mutator it runs the offline `tune` mutator and says so.
+With no API key and no explicit mutator it runs the offline `tune` mutator and says so. A run that
+cannot go on (its proposals keep failing for one reason, a replay that no longer fits) stops with
+that reason on one line and exit code 1; bad input is one line and exit code 2, before anything is
+written.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import get_args, get_type_hints
+from typing import TYPE_CHECKING, get_args, get_type_hints
 
 from evo_aor.cli import UsageError, run_cli
-from evo_aor.config import SearchConfig, load_config_file, make_config
-from evo_aor.engine import Engine, Summary
+from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
 from evo_aor.live import LiveView
-from evo_aor.mutators.base import Mutator
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
-from evo_aor.rundir import RunDirectory, create_run, open_run
-from evo_aor.tasks import get_task
-from evo_aor.workers import Backend, EpisodePool
+from evo_aor.rundir import RunDirectory, create_run, discard_run, open_run
+from evo_aor.secrets import has_secret
+
+if TYPE_CHECKING:  # the engine, tasks and workers import the simulator: only once a run starts
+    from evo_aor.engine import Summary
+    from evo_aor.mutators.base import Mutator
 
 
 def run(
@@ -35,19 +38,45 @@ def run(
     results_root: str | Path = "results",
 ) -> Summary:
     """Run (or resume) a search; the Python API behind the CLI."""
+    from evo_aor.engine import Engine
+    from evo_aor.tasks import get_task
+    from evo_aor.workers import Backend, EpisodePool
+
     config = make_config(**{f.name: getattr(config, f.name) for f in fields(config)})
     get_task(config.task)
     founders = seed_program_files(config.task, config.islands_dir)
     for path in founders:
         Program.from_file(path)  # a broken seed program is an input error, before anything is written
+    check_mutator_ready(config)
+    target = Path(out) if out else None
+    existed = target is not None and target.exists()
     run_dir = open_run(resume, expected=config) if resume else create_run(config, out, results_root)
     try:
         mutator = make_mutator(run_dir)
         pool = EpisodePool(Backend(config.backend, config.workers, config.scheduler, memory_mb=config.worker_memory_mb))
         view = LiveView(run_dir.log_path, quiet=quiet)
         return Engine(run_dir, mutator, pool, founders, view).run()
+    except BaseException:
+        if not resume and not run_dir.db.count("evaluations"):
+            run_dir.close()
+            discard_run(run_dir.path, keep_folder=existed)  # nothing was done: leave nothing half-made
+        raise
     finally:
         run_dir.close()
+
+
+def check_mutator_ready(config: SearchConfig) -> None:
+    """Input errors of the mutator's setup, found before a run directory is made."""
+    if config.mutator != "llm":
+        return
+    if config.llm == "anthropic" and not has_secret("ANTHROPIC_API_KEY"):
+        raise ConfigError(
+            "the anthropic backend needs an API key: set ANTHROPIC_API_KEY (or use --llm inbox, or --mutator tune)"
+        )
+    if config.llm.startswith("replay:"):
+        from evo_aor.mutators.llm import recorded_replies
+
+        recorded_replies(Path(config.llm.split(":", 1)[1]))
 
 
 def make_mutator(run_dir: RunDirectory) -> Mutator:
@@ -96,7 +125,7 @@ def config_from_args(args: argparse.Namespace) -> SearchConfig:
         if name in known and value is not None:
             settings[name] = value
     if "mutator" not in settings:
-        if os.environ.get("ANTHROPIC_API_KEY"):
+        if has_secret("ANTHROPIC_API_KEY"):
             settings["mutator"] = "llm"
         else:
             print(
@@ -108,6 +137,8 @@ def config_from_args(args: argparse.Namespace) -> SearchConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from evo_aor.tasks import get_task
+
     args = _parser().parse_args(argv)
     if args.resume:
         if not Path(args.resume).is_dir():
@@ -134,6 +165,9 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError("give a task (lift, pick_place_can or stack) or --resume RUN_DIR")
         config = config_from_args(args)
     summary = run(config, out=args.out, resume=args.resume, quiet=args.quiet)
+    if summary.failed:
+        print(f"error: {summary.failed}", file=sys.stderr)
+        return 1
     print(f"best program: {summary.best_path}")
     return 0
 

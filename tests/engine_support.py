@@ -56,11 +56,15 @@ class ScriptedMutator:
     concurrent = False
     overlap = True
     supports_explore = False
+    calls_per_proposal = 0
 
     def __init__(self, script: Callable[[MutationContext], str | None]):
         self.script = script
         self.contexts: list[MutationContext] = []
         self.feedbacks: list[tuple[Score | None, Score]] = []
+
+    def evidence_seeds(self, context: MutationContext) -> list[int]:
+        return []
 
     def propose(self, context: MutationContext) -> Proposal:
         self.contexts.append(context)

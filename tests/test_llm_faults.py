@@ -22,19 +22,31 @@ def server(monkeypatch):
     server.stop()
 
 
-def test_endless_bad_replies_back_off_and_the_call_budget_ends_the_run(server, tmp_path):
+def test_endless_bad_replies_back_off_and_three_in_a_row_stop_the_run(server, tmp_path):
     server.fallback = Scripted(fault="server_error", retry_after=0)
-    config = llm_config(tmp_path, budget=10, max_llm_calls=3, llm_backoff_s=0.3, failure_episodes=0)
+    config = llm_config(tmp_path, budget=10, max_llm_calls=8, llm_backoff_s=0.3, failure_episodes=0)
     summary = search(config, out=tmp_path / "run", quiet=True)
     run = load(tmp_path / "run")
-    assert summary.stop_reason == "max-llm-calls 3 reached"
+    assert summary.failed.startswith("3 proposals in a row failed (LLM call failed: InternalServerError)")
+    assert summary.children == 0 and summary.candidates == 3
     assert len(run.calls) == 3 and run.calls["error"].str.contains("500").all()
     dropped = run.events[run.events["kind"] == "dropped"]
     assert len(dropped) == 3 and dropped["message"].str.contains("LLM call failed").all()
-    assert "budget" in set(run.events["kind"])
+    assert "failed" in set(run.events["kind"])
     firsts = [r.arrived for r in server.requests if r.headers.get("x-stainless-retry-count") == "0"]
     assert len(firsts) == 3
     assert firsts[1] - firsts[0] >= 0.3 and firsts[2] - firsts[1] >= 0.6  # 1x, then 2x the back-off
+
+
+def test_the_call_budget_ends_a_run_that_makes_children(server, tmp_path):
+    good = {"diagnosis": ["x"], "reasoning": "r", "strategy": "s", "confidence": 0.5}
+    server.script(
+        *[Scripted(good | {"code": BLIND.replace('"speed": (0.5,', f'"speed": (0.{n},')}) for n in (6, 7, 8, 9)]
+    )
+    config = llm_config(tmp_path, budget=10, max_llm_calls=3, failure_episodes=0)
+    summary = search(config, out=tmp_path / "run", quiet=True)
+    assert summary.stop_reason == "max-llm-calls 3 reached" and summary.failed is None
+    assert summary.children == 3 and len(load(tmp_path / "run").calls) == 3
 
 
 def test_invalid_json_oversized_programs_and_wrong_fields_are_recorded(server, tmp_path):

@@ -106,7 +106,10 @@ def test_faults_were_retried_and_every_call_is_recorded_with_tokens_and_cost(ant
     recorded = json.loads(run.calls.iloc[1]["reply"])
     assert recorded["attempts"] == 2  # the 429, then the answer
     assert json.loads(run.calls.iloc[2]["reply"])["attempts"] == 3  # 500, 529, then the answer
-    assert (run.calls["input_tokens"] == 1200).all() and (run.calls["cost_usd"] > 0).all()
+    assert (run.calls["input_tokens"] > 0).all() and (run.calls["cost_usd"] > 0).all()
+    # The system prompt is written to the prompt cache by the first call and read by the others.
+    assert run.calls.iloc[0]["cache_write_tokens"] > 512 and run.calls.iloc[0]["cache_read_tokens"] == 0
+    assert (run.calls.iloc[1:]["cache_read_tokens"] == run.calls.iloc[0]["cache_write_tokens"]).all()
     prompt = json.loads(run.calls.iloc[0]["prompt"])
     assert len(prompt["images"]) == 2 and "## Per seed" in prompt["text"]
 

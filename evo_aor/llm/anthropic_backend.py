@@ -101,6 +101,7 @@ class AnthropicBackend:
     """
 
     name = "anthropic"
+    concurrent = True
 
     def __init__(
         self,
@@ -146,6 +147,15 @@ class AnthropicBackend:
             latency = time.monotonic() - start
             attempts = self._attempts.attempts
         return self._reply(message, latency, attempts)
+
+    def worst_case_cost_usd(self, request: LLMRequest) -> float:
+        """Upper bound of one call's cost: every prompt token at the higher of the input and
+        cache-write prices, and max_tokens of output. Prompt tokens are estimated, generously."""
+        price = price_for(self.model)
+        if price is None:
+            return 0.0
+        prompt_tokens = estimated_prompt_tokens(request, self.max_images, self.max_image_side)
+        return (prompt_tokens * max(price.input, price.cache_write) + request.max_tokens * price.output) / 1e6
 
     def build_params(self, request: LLMRequest) -> dict[str, Any]:
         """The keyword arguments of `messages.create` for `request`."""
@@ -198,7 +208,8 @@ class AnthropicBackend:
     def _reply(self, message: Any, latency: float, attempts: int) -> LLMReply:
         blocks = list(message.content or [])
         tool = next((b for b in blocks if b.type == "tool_use" and b.name == TOOL_NAME), None)
-        text = "\n".join(b.text for b in blocks if b.type == "text")
+        # Adaptive thinking returns the model's notes before the tool call as thinking blocks.
+        text = "\n".join(b.text if b.type == "text" else b.thinking for b in blocks if _has_text(b))
         usage = message.usage
         tokens = {
             "input_tokens": usage.input_tokens,
@@ -258,6 +269,32 @@ class AnthropicBackend:
             text = f"{type(error).__name__}: {error}"
         text = " ".join(text.replace(self._key, "[key]").split())
         return text if len(text) <= 400 else text[:397] + "..."
+
+
+def _has_text(block: Any) -> bool:
+    return (block.type == "text" and bool(block.text)) or (block.type == "thinking" and bool(block.thinking))
+
+
+CHARS_PER_TOKEN = 3.0  # English prose runs near 4 characters a token and code near 3: an overestimate
+TOOL_SCHEMA_TOKENS = 1_500  # the submit_program tool definition and the API's tool-use preamble
+
+
+def estimated_prompt_tokens(request: LLMRequest, max_images: int, max_image_side: int) -> int:
+    """A generous estimate of a request's input tokens, for reserving its cost before it is made.
+
+    Text at CHARS_PER_TOKEN; an image as the API counts it, width x height / 750, at the size it is
+    sent (no larger than `max_image_side` on its long edge, and at most 1,600 tokens).
+    """
+    text = sum(len(part.text) for part in request.system) + sum(
+        len(part.text) for part in request.content if isinstance(part, TextPart)
+    )
+    tokens = text / CHARS_PER_TOKEN + TOOL_SCHEMA_TOKENS
+    for part in request.images[:max_images]:
+        image = cv2.imread(part.path, cv2.IMREAD_UNCHANGED)
+        height, width = image.shape[:2] if image is not None else (max_image_side, max_image_side)
+        scale = min(1.0, max_image_side / max(height, width))
+        tokens += min(1_600, (width * scale) * (height * scale) / 750) + len(part.caption) / CHARS_PER_TOKEN
+    return int(tokens) + 1
 
 
 def _last_in_order(chosen: list[dict[str, Any]], blocks: list[dict[str, Any]], limit: int) -> list[dict[str, Any]]:

@@ -26,6 +26,7 @@ class InboxBackend:
     """
 
     name = "inbox"
+    concurrent = False
 
     def __init__(self, inbox_dir: Path, poll_s: float = 1.0, timeout_s: float | None = None) -> None:
         self.inbox_dir = Path(inbox_dir)
@@ -33,6 +34,9 @@ class InboxBackend:
         self.timeout_s = timeout_s
         self._lock = threading.Lock()
         self._resumed = False
+
+    def worst_case_cost_usd(self, request: LLMRequest) -> float:
+        return 0.0
 
     def complete(self, request: LLMRequest) -> LLMReply:
         start = time.monotonic()

@@ -7,9 +7,10 @@ from collections.abc import Sequence
 from typing import Any
 
 from evo_aor.llm.types import LLMReply, LLMRequest
+from evo_aor.mutators.base import MutatorFatal
 
 
-class ReplayError(RuntimeError):
+class ReplayError(MutatorFatal):
     """The run being replayed has gone its own way: no replies left, or a different request."""
 
 
@@ -25,6 +26,7 @@ class ReplayBackend:
     """Returns the recorded reply dicts (`LLMReply.to_dict`, optionally with the request's `kind`) in order."""
 
     name = "replay"
+    concurrent = False
 
     def __init__(self, replies: Sequence[dict[str, Any]]) -> None:
         self._replies = [(record.get("kind"), LLMReply.from_dict(record)) for record in replies]
@@ -34,6 +36,9 @@ class ReplayBackend:
     @property
     def remaining(self) -> int:
         return len(self._replies) - self._next
+
+    def worst_case_cost_usd(self, request: LLMRequest) -> float:
+        return 0.0
 
     def complete(self, request: LLMRequest) -> LLMReply:
         with self._lock:

@@ -40,7 +40,7 @@ class LLMRequest:
     kind: str
     system: tuple[TextPart, ...]
     content: tuple[Part, ...]
-    max_tokens: int = 8000
+    max_tokens: int = 16000  # adaptive thinking counts against it, before the tool call
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -127,5 +127,10 @@ class LLMBackend(Protocol):
     """
 
     name: str
+    concurrent: bool  # calls may run in threads beside evaluation (an API); False: answered in order
 
     def complete(self, request: LLMRequest) -> LLMReply: ...
+
+    def worst_case_cost_usd(self, request: LLMRequest) -> float:
+        """The most this request could cost (its prompt at the uncached input price, plus max_tokens of
+        output), reserved before it is made so a cost limit is never overshot."""

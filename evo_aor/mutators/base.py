@@ -1,22 +1,21 @@
 """The one interface every mutator implements, and what it is given and gives back.
 
-`Mutator.propose(context) -> Proposal`: the context carries the parent (source, score, per-seed
-outcomes), a crossover partner when asked for one, lineage memory, the tabu list of strategies tried
-on this and other islands, the island's state, and a way to re-run failure episodes with frames.
-The engine does not care which mutator runs.
+`Mutator.propose(context) -> Proposal`: the context is plain data, built on the engine thread: the
+parent (source, score, per-seed outcomes), a crossover partner when asked for one, lineage memory,
+the tabu list of strategies tried on this and other islands, the island's state, what the proposal
+may spend, and the evidence episodes the mutator asked for (`evidence_seeds`), which the engine ran
+on its workers with key frames before the proposal started. A proposal never calls back into the
+engine, so it may run in a thread. The engine does not care which mutator runs.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.scoring import Score
-
-KINDS = ("tune", "reflect", "crossover", "explore")
 
 
 @dataclass(frozen=True)
@@ -57,6 +56,21 @@ class TabuEntry:
 
 
 @dataclass(frozen=True)
+class ProposalBudget:
+    """What one proposal may spend, fixed when it starts: its share of what the run has left once the
+    proposals already in flight have taken theirs, so proposals in flight together never overshoot a
+    run's limits. None means no limit."""
+
+    llm_calls: int | None = None
+    cost_usd: float | None = None
+
+
+class MutatorFatal(RuntimeError):
+    """Raised by a mutator that cannot go on at all (a replay that no longer fits the run): the run
+    stops with this one-line message instead of dropping proposal after proposal."""
+
+
+@dataclass(frozen=True)
 class MutationContext:
     task: str
     kind: str  # reflect | crossover | explore | tune
@@ -70,10 +84,10 @@ class MutationContext:
     stagnation: int = 0
     island_best: Score | None = None
     run_dir: Path | None = None
-    # Re-runs the parent on some seeds with key frames saved; outcomes carry the frame paths.
-    episodes_with_frames: Callable[[list[int]], list[EpisodeOutcome]] | None = None
-    # True while the run may still spend LLM calls (checked between repair rounds).
-    may_call: Callable[[], bool] = lambda: True
+    budget: ProposalBudget = ProposalBudget()
+    # The parent re-run by the engine on the seeds `evidence_seeds` asked for, with key frames saved
+    # (outcomes carry the frame paths); empty when none were asked for.
+    evidence: tuple[EpisodeOutcome, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -88,6 +102,10 @@ class Proposal:
     diagnosis: tuple[str, ...] = ()
     confidence: float | None = None
     reason: str | None = None
+    # Why there is no child, as a short category ("LLM call failed: RateLimitError"); runs stop when
+    # the latest proposals all failed for the same one. None: a child, or a stop on the budget.
+    failure: str | None = None
+    over_budget: str | None = None  # "llm_calls" or "cost_usd": the share that could not cover another call
     calls: tuple[dict, ...] = ()  # LLM call records, one per round
     token: object = field(default=None, compare=False)  # mutator-private handle for feedback
 
@@ -97,6 +115,10 @@ class Mutator(Protocol):
     concurrent: bool  # True if propose is slow and may run in a thread beside evaluation
     overlap: bool  # True if a proposal may be made while other children are still being evaluated
     supports_explore: bool
+    calls_per_proposal: int  # the most LLM calls one proposal makes (0: it makes none)
+
+    def evidence_seeds(self, context: MutationContext) -> list[int]:
+        """Search seeds of the parent to re-run with key frames before `propose` (none: [])."""
 
     def propose(self, context: MutationContext) -> Proposal: ...
 

@@ -1,11 +1,13 @@
 """`llm`: the multimodal reflect-and-rewrite mutator (the AOR step), for any LLM backend.
 
-A proposal re-runs a few of the parent's failed seeds with key frames, builds a prompt from the
-template of its kind (reflect, crossover, explore) with the evidence (score, per-seed table, failure
-histogram, failure episodes as contact sheets, lineage memory, tabu list, initial-state hint,
-regression note), and asks for a `submit_program` answer. Edits that do not apply, or code the
-sandbox rejects, get a `repair` round with the exact error, at most R rounds; then the proposal is
-dropped and the parent stays. Every round is returned as a call record.
+The engine re-runs a few of the parent's failed seeds with key frames first (`evidence_seeds`);
+a proposal builds a prompt from the template of its kind (reflect, crossover, explore) with the
+evidence (score, per-seed table, failure histogram, those failure episodes as contact sheets,
+lineage memory, tabu list, initial-state hint, regression note), and asks for a `submit_program`
+answer. Edits that do not apply, or code the sandbox rejects, get a `repair` round with the exact
+error, at most R rounds; then the proposal is dropped and the parent stays. Before each call the
+proposal checks its budget: the calls it may make and the call's worst-case cost. Every round is
+returned as a call record.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from evo_aor import evidence
 from evo_aor.edits import EditError, apply_edits
 from evo_aor.llm.schema import SubmissionError, parse_submission
 from evo_aor.llm.types import ImagePart, LLMBackend, LLMReply, LLMRequest, TextPart
-from evo_aor.mutators.base import MutationContext, ProgramView, Proposal
+from evo_aor.mutators.base import MutationContext, ProgramView, Proposal, ProposalBudget
 from evo_aor.program import Program
 from evo_aor.prompting import Prompts
 from evo_aor.rundir import DATABASE_FILE, RunDirectory
@@ -55,10 +57,10 @@ class LLMMutator:
         self.repair_rounds = repair_rounds
         self.failure_episodes = failure_episodes
         self.oracle = oracle_diagnostics
-        self.concurrent = backend.name == "anthropic"  # files and recordings are answered in order
-        # An agent answering the inbox (and a replay of one) should see each child's score before
-        # the next request, as in the AOR loop; the API is fast enough to keep the workers busy.
-        self.overlap = backend.name == "anthropic"
+        # Files and recordings are answered in order, and an agent answering the inbox (or a replay
+        # of one) should see each child's score before the next request, as in the AOR loop.
+        self.concurrent = self.overlap = backend.concurrent
+        self.calls_per_proposal = 1 + repair_rounds
         self.backoff_s, self.max_backoff_s = backoff_s, max_backoff_s
         self._failures = 0  # proposals in a row whose LLM calls failed outright
         self._lock = threading.Lock()
@@ -66,23 +68,29 @@ class LLMMutator:
 
     # -- the proposal ----------------------------------------------------------------------
 
+    def evidence_seeds(self, context: MutationContext) -> list[int]:
+        return evidence.failure_seeds(context.parent.outcomes, self.failure_episodes)
+
     def propose(self, context: MutationContext) -> Proposal:
         self._back_off()
         request = self._request(context)
         calls: list[dict] = []
+        spent_usd = 0.0
         previous: dict | None = None
         error = ""
         for round_index in range(self.repair_rounds + 1):
-            if not context.may_call():
-                return self._drop(context, calls, "the run's LLM budget is spent")
             if round_index:
                 request = self._repair_request(context, error, previous, round_index)
+            over = _over_budget(context.budget, len(calls), spent_usd, self.backend.worst_case_cost_usd(request))
+            if over is not None:
+                return self._drop(context, calls, over[1], over_budget=over[0])
             reply = self.backend.complete(request)
             calls.append(_call_record(request, reply, round_index, self.backend.name))
+            spent_usd += reply.cost_usd
             if reply.tool_input is None:  # the service failed after its retries: nothing to repair
                 with self._lock:
                     self._failures += 1
-                return self._drop(context, calls, f"LLM call failed: {reply.error}")
+                return self._drop(context, calls, f"LLM call failed: {reply.error}", failure=_failure_class(reply))
             with self._lock:
                 self._failures = 0
             previous = reply.tool_input
@@ -111,7 +119,8 @@ class LLMMutator:
                 reason=" ".join(submission.reasoning.split())[:500],
                 calls=tuple(calls),
             )
-        return self._drop(context, calls, f"no usable answer after {self.repair_rounds} repair round(s): {error}")
+        reason = f"no usable answer after {self.repair_rounds} repair round(s): {error}"
+        return self._drop(context, calls, reason, failure="no usable answer after the repair rounds")
 
     def feedback(self, proposal: Proposal, child: Score | None, parent: Score) -> None:
         """Nothing to learn online; the confidence and score change are in the database."""
@@ -123,8 +132,23 @@ class LLMMutator:
         if failures:
             time.sleep(min(self.max_backoff_s, self.backoff_s * 2 ** (failures - 1)))
 
-    def _drop(self, context: MutationContext, calls: list[dict], reason: str) -> Proposal:
-        return Proposal(None, context.kind, self.name, reason=reason, calls=tuple(calls))
+    def _drop(
+        self,
+        context: MutationContext,
+        calls: list[dict],
+        reason: str,
+        failure: str | None = None,
+        over_budget: str | None = None,
+    ) -> Proposal:
+        return Proposal(
+            None,
+            context.kind,
+            self.name,
+            reason=reason,
+            failure=failure,
+            over_budget=over_budget,
+            calls=tuple(calls),
+        )
 
     # -- prompts -------------------------------------------------------------------------------
 
@@ -180,15 +204,14 @@ class LLMMutator:
         )
 
     def _failure_evidence(self, context: MutationContext, parent: ProgramView) -> tuple[str, list[ImagePart]]:
-        seeds = evidence.failure_seeds(parent.outcomes, self.failure_episodes)
-        if not seeds:
+        if not context.evidence:
+            if any(not o.success for o in parent.outcomes):
+                shown = self.evidence_seeds(context)
+                return "\n\n".join(evidence.episode_summary(o) for o in parent.outcomes if o.seed in shown), []
             return "No failures on the search seeds.", []
-        if context.episodes_with_frames is None:
-            return "\n\n".join(evidence.episode_summary(o) for o in parent.outcomes if o.seed in seeds), []
-        replays = context.episodes_with_frames(seeds)
         sheets_dir = (context.run_dir or Path(".")) / "sheets" / f"{parent.id:05d}"
         sections, images = [], []
-        for outcome in replays:
+        for outcome in context.evidence:
             sections.append(evidence.episode_summary(outcome))
             sheet = evidence.contact_sheet(outcome, sheets_dir / f"seed{outcome.seed}.png", annotate=self.oracle)
             if sheet is not None and len(images) < MAX_IMAGES:
@@ -282,6 +305,23 @@ def _call_record(request: LLMRequest, reply: LLMReply, round_index: int, backend
         "latency_s": reply.latency_s,
         "error": reply.error,
     }
+
+
+def _over_budget(budget: ProposalBudget, calls: int, spent_usd: float, worst_case_usd: float) -> tuple[str, str] | None:
+    """(which limit, why) if the next call would break the proposal's budget; None if it fits."""
+    if budget.llm_calls is not None and calls >= budget.llm_calls:
+        return "llm_calls", f"the run's LLM-call budget is spent ({calls} call(s) made, {budget.llm_calls} allowed)"
+    if budget.cost_usd is not None and spent_usd + worst_case_usd > budget.cost_usd:
+        left = max(budget.cost_usd - spent_usd, 0.0)
+        why = f"the next call may cost up to ${worst_case_usd:.4f}, ${left:.4f} is left for this proposal"
+        return "cost_usd", why
+    return None
+
+
+def _failure_class(reply: LLMReply) -> str:
+    """A failed call's category: the error class the backend named, without the details."""
+    head = (reply.error or "unknown error").split(":", 1)[0].strip()
+    return f"LLM call failed: {head[:80]}"
 
 
 def _tabu_text(context: MutationContext) -> str:

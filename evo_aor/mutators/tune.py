@@ -26,6 +26,7 @@ class TuneMutator:
     concurrent = False  # a TPE ask takes milliseconds
     overlap = True
     supports_explore = False
+    calls_per_proposal = 0
 
     def __init__(self, run_dir: Path, run_seed: int = 0, startup_trials: int = 6):
         self.storage = f"sqlite:///{Path(run_dir) / 'optuna.sqlite3'}"
@@ -44,10 +45,14 @@ class TuneMutator:
             self._studies[island] = study
         return self._studies[island]
 
+    def evidence_seeds(self, context: MutationContext) -> list[int]:
+        return []  # a trial needs scores only
+
     def propose(self, context: MutationContext) -> Proposal:
         parent = Program(context.parent.source)
         if not parent.params:
-            return Proposal(None, "tune", self.name, reason="the parent has no PARAMS to tune")
+            reason = "the parent has no PARAMS to tune"
+            return Proposal(None, "tune", self.name, reason=reason, failure=reason)
         study = self.study(context.island)
         trial_count = len(study.get_trials(deepcopy=False))
         study.sampler = optuna.samplers.TPESampler(
