@@ -16,6 +16,15 @@ if TYPE_CHECKING:
     from evo_aor.engine import Summary
 
 
+@pytest.fixture(autouse=True)
+def no_held_secrets() -> Iterator[None]:
+    """Secrets a test's backend took out of the environment stay in memory; not for the next test."""
+    from evo_aor.secrets import forget_secrets
+
+    yield
+    forget_secrets()
+
+
 @pytest.fixture
 def messages_server(monkeypatch: pytest.MonkeyPatch) -> Iterator[MessagesServer]:
     """A loopback Messages API; ANTHROPIC_BASE_URL points the SDK at it, as a user would."""

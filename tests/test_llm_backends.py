@@ -23,6 +23,7 @@ from evo_aor.llm.inbox import InboxBackend
 from evo_aor.llm.replay import ReplayBackend, ReplayExhausted, ReplayMismatch
 from evo_aor.llm.schema import SUBMIT_PROGRAM_TOOL, reply_schema_text
 from evo_aor.llm.types import ImagePart, LLMReply, LLMRequest, TextPart
+from evo_aor.secrets import forget_secrets
 
 KEY = "sk-test-not-a-secret"
 GOOD = {
@@ -150,14 +151,37 @@ def test_cache_markers_are_capped_at_four_keeping_the_latest(messages_server: Me
 
 
 def test_default_model_is_a_current_sonnet_which_gets_auto_tool_choice(messages_server: MessagesServer):
-    # Sonnet 5.5 answers a forced tool_choice with a 400, so it is asked with "auto".
-    messages_server.script(Scripted(GOOD), Scripted(GOOD))
-    AnthropicBackend(api_key=KEY).complete(simple_request())
-    AnthropicBackend(api_key=KEY, force_tool=True).complete(simple_request())
-    first, second = (sent.body for sent in messages_server.requests)
+    # Sonnet 5.5 answers a forced tool_choice with a 400, so it is asked with "auto"; its reply carries
+    # an adaptive-thinking block before the tool call, and the prompt cache is written, then read.
+    messages_server.script(Scripted(GOOD), Scripted(GOOD), Scripted(GOOD))
+    system = (TextPart("You rewrite robot controllers. " * 200, cache=True),)
+    request = LLMRequest("reflect", system, (TextPart("Here is the parent."),))
+    first_reply = AnthropicBackend(api_key=KEY).complete(request)
+    second_reply = AnthropicBackend(api_key=KEY).complete(request)
+    forced = AnthropicBackend(api_key=KEY, force_tool=True).complete(request)
+    first, _, third = (sent.body for sent in messages_server.requests)
     assert first["model"] == "claude-sonnet-5-5"
     assert first["tool_choice"] == {"type": "auto"}
-    assert second["tool_choice"] == {"type": "tool", "name": "submit_program"}
+    assert first_reply.ok and first_reply.tool_input == GOOD
+    assert first_reply.cache_write_tokens > 500 and first_reply.cache_read_tokens == 0
+    assert second_reply.cache_read_tokens == first_reply.cache_write_tokens and second_reply.cache_write_tokens == 0
+    assert second_reply.cost_usd < first_reply.cost_usd  # cache reads cost a tenth of input
+    assert third["tool_choice"] == {"type": "tool", "name": "submit_program"}
+    assert forced.error.startswith("BadRequestError: ") and "400" in forced.error and "forces tool use" in forced.error
+    assert forced.attempts == 1  # a 400 is not retried
+
+
+def test_worst_case_cost_covers_the_call(messages_server: MessagesServer, tmp_path):
+    image = write_png(tmp_path / "sheet.png", 1120, 470)
+    request = LLMRequest(
+        "reflect", (TextPart("system " * 3000, cache=True),), (TextPart("prompt " * 2000), ImagePart(image, "x"))
+    )
+    messages_server.script(Scripted(GOOD))
+    llm = backend(model="claude-sonnet-5-5")
+    worst = llm.worst_case_cost_usd(request)
+    reply = llm.complete(request)
+    assert reply.ok and 0 < reply.cost_usd < worst
+    assert worst >= request.max_tokens * 10.0 / 1e6  # max_tokens of output at $10 per million
 
 
 def test_key_is_taken_from_the_environment_and_removed(messages_server: MessagesServer, monkeypatch):
@@ -167,7 +191,12 @@ def test_key_is_taken_from_the_environment_and_removed(messages_server: Messages
     assert KEY not in repr(llm)
     messages_server.script(Scripted(GOOD))
     assert llm.complete(simple_request()).ok
-    assert KEY in messages_server.requests[0].headers["authorization"]
+    headers = messages_server.requests[0].headers
+    assert KEY in headers.get("authorization", "") + headers.get("x-api-key", "")  # SDK versions differ
+    again = AnthropicBackend(model="claude-sonnet-5")  # held in memory: a second run in this process
+    messages_server.script(Scripted(GOOD))
+    assert again.complete(simple_request()).ok and "ANTHROPIC_API_KEY" not in os.environ
+    forget_secrets()
     with pytest.raises(ValueError, match="ANTHROPIC_API_KEY"):
         AnthropicBackend()
 
@@ -207,7 +236,7 @@ def test_endless_server_errors_end_in_a_reply_with_the_error(messages_server: Me
     messages_server.fallback = Scripted(fault="server_error", retry_after=0.01)
     reply = backend(max_retries=3).complete(simple_request())
     assert not reply.ok
-    assert reply.error.startswith("InternalServerError: 500")
+    assert reply.error.startswith("InternalServerError: ") and "500" in reply.error
     assert reply.attempts == 4
     assert len(messages_server.requests) == 4
     assert reply.tool_input is None
@@ -224,7 +253,7 @@ def test_every_attempt_timing_out_ends_in_a_reply_with_the_error(messages_server
 
 def test_a_client_error_is_not_retried(messages_server: MessagesServer):
     reply = backend().complete(simple_request())  # nothing scripted: the server answers 400
-    assert reply.error.startswith("BadRequestError: 400")
+    assert reply.error.startswith("BadRequestError: ") and "400" in reply.error
     assert reply.attempts == 1
     assert len(messages_server.requests) == 1
 
