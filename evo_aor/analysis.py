@@ -10,10 +10,12 @@ evidence, as the engine admits them. The second half reads an ablation directory
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
-from collections.abc import Iterable
+from collections import Counter
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -245,8 +247,7 @@ def lineage(run: Run, program_id: int | None = None) -> pd.DataFrame:
     diagnosis, confidence, the mutator's note (e.g. the tune trial), the search score, the change
     against its first parent on shared seeds, and how many other children each ancestor had."""
     program_id = best_program(run) if program_id is None else program_id
-    columns = ["id", "parents", "island", "generation", "kind", "mutator", "family", "status", "diagnosis"]
-    columns += ["confidence", "note", "search", "rate", "change", "other_children", "main_line"]
+    columns = [*PROGRAM_COLUMNS, "rate", "change", "other_children", "main_line"]
     if program_id is None:
         return pd.DataFrame(columns=columns)
     chain = ancestors(run, program_id)
@@ -265,19 +266,8 @@ def lineage(run: Run, program_id: int | None = None) -> pd.DataFrame:
         children = run.programs[first_parent == row.id]["id"]
         parent = row.parent_ids[0] if row.parent_ids else None
         rows.append(
-            {
-                "id": row.id,
-                "parents": row.parent_ids,
-                "island": row.island,
-                "generation": row.generation,
-                "kind": row.mutation_kind,
-                "mutator": row.mutator,
-                "family": row.family,
-                "status": row.status,
-                "diagnosis": ", ".join(row.diagnosis),
-                "confidence": row.confidence,
-                "note": row.reason if isinstance(row.reason, str) else "",
-                "search": f"{search[row.id].successes}/{search[row.id].n}",
+            _program_row(row, search[row.id])
+            | {
                 "rate": search[row.id].rate if search[row.id].n else np.nan,
                 "change": score_change(run, row.id, parent) if parent is not None else np.nan,
                 "other_children": int((~children.isin(chain)).sum()),
@@ -317,32 +307,61 @@ def _join_times(run: Run) -> dict[int, float]:
     return joins
 
 
-def diversity(run: Run) -> pd.DataFrame:
-    """After every change of an island's population: the strategy families and behaviour descriptors
-    its members hold (a restart empties the island and keeps only its reseed)."""
-    family = dict(zip(run.programs["id"], run.programs["family"], strict=True))
+def _populations(run: Run) -> Iterator[tuple[float, int, frozenset[int]]]:
+    """(time, island, the members it holds) after every change of an island's population; a restart
+    empties the island and keeps only its reseed."""
     island_of = dict(zip(run.programs["id"], run.programs["island"], strict=True))
-    descriptor = descriptors(run)
     changes = [(t, 0, int(island_of[p]), p) for p, t in _join_times(run).items()]
     restarts = run.events[run.events["kind"] == "restart"]
     changes += [(e.time, 1, int(e.island), int(e.program_id)) for e in restarts.itertuples()]
     members: dict[int, set[int]] = {}
-    rows = []
     for time, is_restart, island, program_id in sorted(changes):
         held = members.setdefault(island, set())
         if is_restart:
             held.clear()
         held.add(program_id)
-        rows.append(
-            {
-                "time": time,
-                "island": island,
-                "members": len(held),
-                "families": len({family[p] for p in held}),
-                "descriptors": len({descriptor[p] for p in held}),
-            }
-        )
+        yield time, island, frozenset(held)
+
+
+def diversity(run: Run) -> pd.DataFrame:
+    """After every change of an island's population: the strategy families and behaviour descriptors
+    its members hold."""
+    family = dict(zip(run.programs["id"], run.programs["family"], strict=True))
+    descriptor = descriptors(run)
+    rows = [
+        {
+            "time": time,
+            "island": island,
+            "members": len(held),
+            "families": len({family[p] for p in held}),
+            "descriptors": len({descriptor[p] for p in held}),
+        }
+        for time, island, held in _populations(run)
+    ]
     return _with_spent(run, pd.DataFrame(rows, columns=["time", "island", "members", "families", "descriptors"]))
+
+
+def family_spans(run: Run) -> pd.DataFrame:
+    """Per island, each stretch in which a strategy family lived there (held by at least one member):
+    when it arrived and left (a restart), in time and in candidates spent, and its most members at
+    once. A family still held at the end has `held_at_end` set and leaves at the run's end."""
+    family = dict(zip(run.programs["id"], run.programs["family"], strict=True))
+    living: dict[tuple[int, str], dict] = {}
+    rows = []
+    for time, island, held in _populations(run):
+        counts = Counter(family[p] for p in held)
+        for key in [k for k in living if k[0] == island and k[1] not in counts]:
+            rows.append(living.pop(key) | {"until": time, "held_at_end": False})
+        for name, count in counts.items():
+            span = living.setdefault((island, name), {"island": island, "family": name, "since": time, "members": 0})
+            span["members"] = max(span["members"], count)
+    end = run_end(run)
+    rows += [span | {"until": end, "held_at_end": True} for span in living.values()]
+    columns = ["island", "family", "since", "until", "members", "held_at_end"]
+    frame = pd.DataFrame(rows, columns=columns).sort_values(["island", "since", "family"], ignore_index=True)
+    frame["since_candidates"] = spent_at(run, frame["since"])["candidates"].to_numpy()
+    frame["until_candidates"] = spent_at(run, frame["until"])["candidates"].to_numpy()
+    return frame
 
 
 def failure_modes(run: Run) -> pd.DataFrame:
@@ -397,19 +416,141 @@ def stop_reason(run: Run) -> str:
     return str(budget["message"].iloc[-1]) if len(budget) else "not stopped (running, or killed)"
 
 
-def summary(run: Run) -> pd.DataFrame:
-    """The run at a glance: settings, what was spent, what was found."""
-    config, programs, evaluations, calls = run.config, run.programs, run.evaluations, run.calls
+def settings(run: Run) -> pd.DataFrame:
+    """What the run was set to do, for the top of a report: task, mutator, model, evidence preset, arm,
+    budgets and seeds. Keys a run's config may lack are read defensively; a field that does not apply
+    to the run says why."""
+    config = run.config
+    no_llm = no_llm_reason(config)
+    seeds = [f"search {config.get('search_seeds', '-')} (cascade {config.get('cascade_seeds', '-')})"]
+    seeds += [f"selection {config.get('selection_seeds', '-')}", f"held-out {config.get('held_out_seeds', '-')}"]
+    rows = [
+        ("task", str(config.get("task", "-"))),
+        ("mutator", str(config.get("mutator", "-")) + (f" ({config.get('llm', '-')})" if no_llm is None else "")),
+        ("model", model_text(run)),
+        ("evidence", f"does not apply: {no_llm}" if no_llm else config.get("evidence") or NOT_RECORDED_EVIDENCE),
+        ("arm", arm_text(run)),
+        ("budget", f"{config.get('budget', '-')} candidates"),
+        ("episode limit", _limit(config.get("max_episodes"), "{:,} search + selection episodes")),
+        ("LLM call limit", f"does not apply: {no_llm}" if no_llm else _limit(config.get("max_llm_calls"), "{:,}")),
+        ("cost limit", f"does not apply: {no_llm}" if no_llm else _limit(config.get("max_cost_usd"), "${:.2f}")),
+        ("seeds", ", ".join(seeds) + f"; run seed {config.get('seed', '-')}"),
+        ("horizon", str(config.get("horizon") or "the task's default")),
+    ]
+    return pd.DataFrame(rows, columns=["", "value"])
+
+
+NOT_RECORDED_EVIDENCE = "not recorded in the run's config"
+RUN_MANIFESTS = ("manifest.toml", "manifest.json")  # optional notes kept with a run (e.g. who answered)
+UNCOUNTED_TOKENS = {
+    "inbox": "the inbox backend has no token counts (its replies are files)",
+    "replay": "a replay spends no tokens (its replies were recorded in an earlier run)",
+}
+
+
+def no_llm_reason(config: dict) -> str | None:
+    """Why a run makes no LLM calls (None for an llm run)."""
+    mutator = config.get("mutator", "-")
+    return None if mutator == "llm" else f"a {mutator} run makes no LLM calls"
+
+
+def run_manifest(run: Run) -> dict:
+    """The notes kept with a run (manifest.toml or manifest.json in its directory), or {}; an unreadable
+    one reads as {}, so a report still renders."""
+    for name in RUN_MANIFESTS:
+        path = run.path / name
+        if path.is_file():
+            try:
+                text = path.read_text()
+                data = tomllib.loads(text) if name.endswith(".toml") else json.loads(text)
+            except (OSError, UnicodeDecodeError, ValueError):
+                return {}
+            return data if isinstance(data, dict) else {}
+    return {}
+
+
+def model_text(run: Run) -> str:
+    """Which model wrote the children: recorded in the manifest, or named by the backend's calls."""
+    no_llm = no_llm_reason(run.config)
+    if no_llm:
+        return f"does not apply: {no_llm}"
+    recorded = run_manifest(run).get("model")
+    if recorded:
+        return str(recorded)
+    backend = str(run.config.get("llm", "-"))
+    named = sorted({str(m) for m in run.calls["model"].dropna()} - {"inbox"}) if "model" in run.calls else []
+    if backend == "inbox":
+        return "not recorded: inbox replies are written outside the run"
+    if backend.startswith("replay:"):
+        return f"{', '.join(named) or 'not recorded'}, replayed from {backend.removeprefix('replay:')}"
+    return ", ".join(named) or f"{run.config.get('model', '-')} (no call made yet)"
+
+
+def arm_text(run: Run) -> str:
+    """Single lineage or islands, with the ablation arm's name where the run records one (its config,
+    its manifest, or the `<arm>-r<k>` folder of an ablation)."""
+    config = run.config
+    if config.get("single_lineage"):
+        shape = "single lineage (one island, always mutating the current best)"
+    else:
+        islands = config.get("islands", "-")
+        shape = f"{islands} island" + ("" if islands == 1 else "s")
+    arm = config.get("arm") or run_manifest(run).get("arm")
+    folder = ARM_RUN_DIR.match(run.path.name)
+    if not arm and folder and (run.path.parent / ABLATION_MANIFEST).is_file():
+        arm = folder["arm"]
+    return f"{arm}: {shape}" if arm else shape
+
+
+def _limit(value, form: str) -> str:
+    return "none" if value is None else form.format(value)
+
+
+def token_reason(run: Run) -> str | None:
+    """Why the run's token and cost figures are not counts (None where they are)."""
+    no_llm = no_llm_reason(run.config)
+    if no_llm:
+        return no_llm
+    if run.calls.empty:
+        return "no LLM call was made"
+    backends = set(run.calls["backend"])
+    if backends <= set(UNCOUNTED_TOKENS):
+        return "; ".join(UNCOUNTED_TOKENS[b] for b in sorted(backends))
+    return None
+
+
+def _llm_rows(run: Run) -> list[tuple[str, str]]:
+    calls, reason = run.calls, token_reason(run)
+    if no_llm_reason(run.config):
+        return [("LLM calls, tokens, cost", f"none: {reason}")]
+    per_backend = calls["backend"].value_counts()
+    backends = ", ".join(f"{n} {b}" if len(per_backend) > 1 else b for b, n in per_backend.items())
+    rows = [("LLM calls", f"{len(calls)} ({backends})" if len(calls) else "0")]
+    if reason:
+        return [*rows, ("tokens and cost", f"{'unknown' if len(calls) else 'none'}: {reason}")]
+    counted = calls[~calls["backend"].isin(list(UNCOUNTED_TOKENS))]
+    tokens = {c: int(counted[f"{c}_tokens"].sum()) for c in ("input", "output", "cache_read", "cache_write")}
+    cost = float(counted["cost_usd"].sum())
+    unpriced = cost == 0 and sum(tokens.values()) > 0
+    rows += [
+        ("tokens in / out", f"{tokens['input']:,} / {tokens['output']:,}"),
+        ("cache read / write", f"{tokens['cache_read']:,} / {tokens['cache_write']:,}"),
+        ("cost", "unknown: no price recorded for the model" if unpriced else f"${cost:.2f}"),
+    ]
+    if len(counted) < len(calls):
+        rows.append(("calls without token counts", str(len(calls) - len(counted))))
+    return rows
+
+
+def results_summary(run: Run) -> pd.DataFrame:
+    """What the run spent and found: stop reason, candidates, episodes, time, events, LLM spend, best."""
+    programs, evaluations = run.programs, run.evaluations
     kinds = run.events["kind"].value_counts()
     per_split = evaluations["split"].value_counts()
     children = programs[~programs["mutation_kind"].isin(NOT_CANDIDATES)]
     best = best_program(run)
     rows = [
         ("run", str(run.path)),
-        ("task", config.get("task", "?")),
-        ("mutator", config.get("mutator", "?") + (f" ({config.get('llm')})" if config.get("mutator") == "llm" else "")),
-        ("arm", _arm(config)),
-        ("budget", f"{config.get('budget', '?')} candidates"),
         ("stopped", stop_reason(run)),
         ("candidates", str(len(candidate_times(run)))),
         ("children by status", ", ".join(f"{k} {v}" for k, v in children["status"].value_counts().items()) or "-"),
@@ -418,17 +559,8 @@ def summary(run: Run) -> pd.DataFrame:
         ("wall time", f"{(run_end(run) - run_start(run)) / 60:.1f} minutes"),
         ("cascade stops", str(kinds.get("cascade_stop", 0))),
         ("migrations, restarts", f"{kinds.get('migration', 0)}, {kinds.get('restart', 0)}"),
-        ("LLM calls", str(len(calls)) if len(calls) else "no LLM calls in this run"),
+        *_llm_rows(run),
     ]
-    if len(calls):
-        rows += [
-            ("tokens in / out", f"{int(calls['input_tokens'].sum()):,} / {int(calls['output_tokens'].sum()):,}"),
-            (
-                "cache read / write",
-                f"{int(calls['cache_read_tokens'].sum()):,} / {int(calls['cache_write_tokens'].sum()):,}",
-            ),
-            ("cost", f"${calls['cost_usd'].sum():.2f}"),
-        ]
     if best is not None:
         founder = founder_of(run, best)
         rows += [
@@ -442,11 +574,9 @@ def summary(run: Run) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["", "value"])
 
 
-def _arm(config: dict) -> str:
-    if config.get("single_lineage"):
-        return "single lineage"
-    islands = config.get("islands", "?")
-    return f"{islands} island" + ("" if islands == 1 else "s")
+def summary(run: Run) -> pd.DataFrame:
+    """The run at a glance: its settings, then what it spent and found."""
+    return pd.concat([settings(run), results_summary(run)], ignore_index=True)
 
 
 def _kind_and_family(run: Run, program_id: int) -> str:
@@ -479,6 +609,38 @@ def island_table(run: Run) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
+
+
+PROGRAM_COLUMNS = ["id", "parents", "island", "generation", "kind", "mutator", "family", "status", "search"]
+PROGRAM_COLUMNS += ["confidence", "diagnosis", "strategy", "note"]
+
+
+def _program_row(row, search: Score) -> dict:
+    """One program (a `run.programs` row) described: where it came from, its search score and the
+    mutator's words about it (diagnosis, strategy, and its reasoning or the tune trial as `note`)."""
+    return {
+        "id": row.id,
+        "parents": row.parent_ids,
+        "island": row.island,
+        "generation": row.generation,
+        "kind": row.mutation_kind,
+        "mutator": row.mutator,
+        "family": row.family,
+        "status": row.status,
+        "search": f"{search.successes}/{search.n}" if search.n else "-",
+        "confidence": row.confidence,
+        "diagnosis": ", ".join(row.diagnosis),
+        "strategy": row.strategy,
+        "note": row.reason if isinstance(row.reason, str) else "",
+    }
+
+
+def programs_table(run: Run) -> pd.DataFrame:
+    """Every program of the run, described as in `lineage`."""
+    search = scores(run, ["search"])
+    return pd.DataFrame(
+        [_program_row(row, search[row.id]) for row in run.programs.itertuples()], columns=PROGRAM_COLUMNS
+    )
 
 
 # == ablations ====================================================================================

@@ -2,7 +2,9 @@
 
 Each function takes a run (or an ablation) and returns a `matplotlib.figure.Figure` made without
 pyplot, so nothing depends on a GUI backend or global state: a notebook displays the figure it is
-given, the report saves it as PNG. A plot with nothing to show yet says so in place.
+given, the report saves it as PNG. Every figure has a title (`title_of`), axis labels with their
+units, and integer ticks on count axes; a plot with nothing to show yet, or whose data is constant,
+says so in words instead of drawing an empty or flat line.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import textwrap
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator, PercentFormatter
 
 from evo_aor import analysis
 from evo_aor.analysis import Ablation
@@ -34,10 +37,39 @@ def _colour(index: int) -> str:
     return f"C{index % 10}"
 
 
+def title_of(figure: Figure) -> str:
+    """A figure's title: its suptitle, else the first panel title ("" if it has none)."""
+    titles = [figure.get_suptitle(), *(ax.get_title() for ax in figure.axes)]
+    return next((t for t in titles if t), "")
+
+
 def _say(ax, text: str) -> None:
     """Write `text` in an empty panel instead of a plot."""
-    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, fontsize=11, color="0.35")
+    wrapped = textwrap.fill(text, 60)
+    ax.text(0.5, 0.5, wrapped, ha="center", va="center", transform=ax.transAxes, fontsize=11, color="0.35")
     ax.tick_params(left=False, bottom=False, labelleft=False, labelbottom=False)  # shared axes keep theirs
+
+
+def _statement(title: str, text: str) -> Figure:
+    """A figure that states in words what its data is (constant, or nothing yet), under its title."""
+    figure = Figure(figsize=(12, 1.6), layout="constrained")
+    ax = figure.subplots()
+    ax.text(0.5, 0.5, textwrap.fill(text, 110), ha="center", va="center", transform=ax.transAxes, fontsize=11)
+    ax.axis("off")
+    figure.suptitle(title)
+    return figure
+
+
+def _counts(ax, axis: str = "y") -> None:
+    """Integer ticks on a count axis ("x", "y" or "both")."""
+    for name in ("x", "y") if axis == "both" else (axis,):
+        getattr(ax, f"{name}axis").set_major_locator(MaxNLocator(integer=True))
+
+
+def _rates(ax) -> None:
+    """A success-rate axis in percent, 0 to 100."""
+    ax.set_ylim(-0.03, 1.03)
+    ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
 
 
 def best_so_far(run: Run) -> Figure:
@@ -45,15 +77,21 @@ def best_so_far(run: Run) -> Figure:
     LLM calls; migrations (arrivals) and restarts are marked on the island they happened to."""
     bests, marks = analysis.island_bests(run), analysis.markers(run)
     end = analysis.spent_at(run, [analysis.run_end(run)]).iloc[0]
-    figure = Figure(figsize=(15, 4.2), layout="constrained")
+    if bests.empty:
+        return _statement("Best so far per island", "No island best yet.")
+    if bests.groupby("island")["rate"].nunique().max() <= 1:  # flat lines: say it instead
+        last = bests.groupby("island").tail(1)
+        held = "; ".join(
+            f"island {r.island} {r.successes}/{r.n} (now program {r.program_id})" for r in last.itertuples()
+        )
+        return _statement("Best so far per island", f"No island's best success changed during the run: {held}.")
+    figure = Figure(figsize=(14, 4.2), layout="constrained")
+    figure.suptitle("Best so far per island")
     axes = figure.subplots(1, 3, sharey=True)
     for ax, x in zip(axes, AXES, strict=True):
         ax.set_xlabel(AXES[x])
-        if bests.empty:
-            _say(ax, "no island best yet")
-            continue
         if x == "llm_calls" and end["llm_calls"] == 0:
-            _say(ax, "no LLM calls in this run")
+            _say(ax, analysis.no_llm_reason(run.config) or "no LLM call was made")
             continue
         for island, group in bests.groupby("island"):
             xs = np.append(group[x].to_numpy(float), end[x])
@@ -72,9 +110,10 @@ def best_so_far(run: Run) -> Figure:
                 ax.scatter(
                     events[x], ys[np.clip(index, 0, None)], marker=marker, color=colour, edgecolor="k", s=70, zorder=3
                 )
-        ax.set_ylim(-0.03, 1.03)
+        _rates(ax)
+        _counts(ax, "x")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("best success (confirmed), 95% Wilson")
+    axes[0].set_ylabel("best confirmed success (%), band: 95% Wilson")
     handles, labels = axes[0].get_legend_handles_labels()
     for kind in ("migration", "restart"):
         marker, _, label = EVENT_STYLE[kind]
@@ -82,7 +121,6 @@ def best_so_far(run: Run) -> Figure:
         labels.append(label)
     if handles:
         figure.legend(handles, labels, loc="outside right upper")
-    figure.suptitle("Best so far per island")
     return figure
 
 
@@ -92,11 +130,10 @@ def lineage(run: Run, program_id: int | None = None, table: pd.DataFrame | None 
     the left column, other parents (crossover partners) and their ancestors the column to its right.
     `table`: `analysis.lineage(run, program_id)` when the caller has it already."""
     table = analysis.lineage(run, program_id) if table is None else table
+    if table.empty:
+        return _statement("Lineage of the best program", "No best program yet.")
     figure = Figure(figsize=(12, max(2.5, 0.55 * len(table) + 1.2)), layout="constrained")
     ax = figure.subplots()
-    if table.empty:
-        _say(ax, "no best program yet")
-        return figure
     rows = {int(r.id): i for i, r in enumerate(table.itertuples())}
     columns = {int(r.id): 0 if r.main_line else 1 for r in table.itertuples()}
     for r in table.itertuples():
@@ -140,37 +177,85 @@ def _confidence(value) -> str:
 def diversity(run: Run) -> Figure:
     """Strategy families and behaviour descriptors held by each island's members, against candidates."""
     table = analysis.diversity(run)
+    title = "Diversity over time (lines offset slightly per island)"
+    if table.empty:
+        return _statement(title, "No island members yet.")
+    if table["families"].nunique() == table["descriptors"].nunique() == 1:
+        families, descriptors = int(table["families"].iloc[0]), int(table["descriptors"].iloc[0])
+        return _statement(
+            title,
+            f"Constant: every island held {families} strategy {'family' if families == 1 else 'families'} and "
+            f"{descriptors} behaviour descriptor{'' if descriptors == 1 else 's'} throughout.",
+        )
     end = analysis.spent_at(run, [analysis.run_end(run)]).iloc[0]["candidates"]
     figure = Figure(figsize=(12, 3.8), layout="constrained")
+    figure.suptitle(title)
     axes = figure.subplots(1, 2, sharex=True)
-    panels = (("families", "strategy families"), ("descriptors", "behaviour descriptors"))
-    for ax, (column, title) in zip(axes, panels, strict=True):
+    panels = (
+        ("families", "strategy families", "strategy family"),
+        ("descriptors", "behaviour descriptors", "behaviour descriptor"),
+    )
+    for ax, (column, title, one) in zip(axes, panels, strict=True):
         ax.set_title(f"{title} held")
         ax.set_xlabel(AXES["candidates"])
-        if table.empty:
-            _say(ax, "no island members yet")
+        ax.set_ylabel(f"{title} (count)")
+        if table[column].nunique() == 1:
+            count = int(table[column].iloc[0])
+            _say(ax, f"constant: every island held {count} {title if count != 1 else one} throughout")
             continue
         for island, group in table.groupby("island"):
             group = group.drop_duplicates("candidates", keep="last")  # several changes at one budget: the last
             xs = np.append(group["candidates"].to_numpy(float), end)
             ys = np.append(group[column].to_numpy(float), group[column].iloc[-1])
             ax.step(xs, ys + 0.04 * int(island), where="post", color=_colour(int(island)), label=f"island {island}")
-        ax.yaxis.get_major_locator().set_params(integer=True)
+        ax.set_ylim(bottom=0)
+        _counts(ax, "both")
         ax.grid(alpha=0.3)
-    if not table.empty:
-        axes[1].legend(loc="best")
-    figure.suptitle("Diversity over time (lines offset slightly per island)")
+        ax.legend(loc="best")
+    return figure
+
+
+def families(run: Run) -> Figure:
+    """Per island, the strategy families that lived there against candidates proposed: one bar per
+    stretch in which at least one member held the family, from its arrival to its departure (a
+    restart) or the run's end, labelled with its most members at once."""
+    spans = analysis.family_spans(run)
+    title = "Strategy families held per island"
+    if spans.empty:
+        return _statement(title, "No island members yet.")
+    per_island = spans.groupby("island")
+    if (per_island.size() == 1).all() and spans["held_at_end"].all():
+        held = "; ".join(f"island {r.island}: {r.family}" for r in spans.itertuples())
+        return _statement(title, f"Each island held one strategy family from its founding to the end: {held}.")
+    lanes = list(dict.fromkeys(zip(spans["island"], spans["family"], strict=True)))
+    colours = {family: _colour(i) for i, family in enumerate(sorted(set(spans["family"])))}
+    end = int(spans["until_candidates"].max())
+    figure = Figure(figsize=(12, 1.4 + 0.32 * len(lanes)), layout="constrained")
+    ax = figure.subplots()
+    for r in spans.itertuples():
+        lane = lanes.index((r.island, r.family))
+        width = max(r.until_candidates - r.since_candidates, 0.2)  # a family held briefly stays visible
+        ax.barh(lane, width, left=r.since_candidates, height=0.6, color=colours[r.family])
+        ax.text(r.since_candidates + width + 0.1, lane, f"{r.members}", va="center", fontsize=8, color="0.3")
+    ax.set_yticks(range(len(lanes)), [f"island {island}: {family}" for island, family in lanes])
+    ax.set_ylim(len(lanes) - 0.5, -0.5)
+    ax.set_ylabel("island: strategy family")
+    ax.set_xlim(-0.3, end + 1)
+    ax.set_xlabel(AXES["candidates"])
+    _counts(ax, "x")
+    ax.grid(alpha=0.3, axis="x")
+    ax.set_title(f"{title} (bar: while at least one member held it; number: most members at once)")
     return figure
 
 
 def failure_modes(run: Run) -> Figure:
     """Search episodes per generation, stacked by outcome: success and each failure mode."""
     table = analysis.failure_modes(run)
+    if table.empty:
+        return _statement("Outcomes of search episodes per generation", "No search episodes yet.")
     figure = Figure(figsize=(10, 4), layout="constrained")
     ax = figure.subplots()
-    if table.empty:
-        _say(ax, "no search episodes yet")
-        return figure
+    ax.set_title("Outcomes of search episodes per generation")
     bottom = np.zeros(len(table))
     generations = table.index.to_numpy()
     for i, mode in enumerate(table.columns):
@@ -178,9 +263,9 @@ def failure_modes(run: Run) -> Figure:
         ax.bar(generations, table[mode], bottom=bottom, color=colour, label=mode, width=0.8)
         bottom += table[mode].to_numpy()
     ax.set_xlabel("generation (children decided on the island before it; founders 0)")
-    ax.set_ylabel("search episodes")
+    ax.set_ylabel("search episodes (count)")
+    _counts(ax, "both")
     figure.legend(loc="outside right upper")
-    ax.set_title("Outcomes of search episodes per generation")
     return figure
 
 
@@ -190,11 +275,11 @@ def timeline(run: Run) -> Figure:
     events = run.events[run.events["kind"].isin(EVENT_STYLE)]
     start = analysis.run_start(run)
     islands = sorted(int(i) for i in run.programs["island"].unique()) or [0]
+    if events.empty:
+        return _statement("Timeline", "No events yet.")
     figure = Figure(figsize=(12, 1.2 + 0.6 * len(islands)), layout="constrained")
     ax = figure.subplots()
-    if events.empty:
-        _say(ax, "no events yet")
-        return figure
+    ax.set_title("Timeline")
     for kind, (marker, colour, label) in EVENT_STYLE.items():
         chosen = events[events["kind"] == kind]
         if chosen.empty:
@@ -203,26 +288,27 @@ def timeline(run: Run) -> Figure:
         ax.scatter(minutes, chosen["island"].fillna(-1), marker=marker, color=colour, s=60, label=label)
     for event in run.events[run.events["kind"] == "budget"].itertuples():
         ax.axvline((event.time - start) / 60, color="0.4", linestyle=":", label="budget reached")
-    ax.set_yticks(islands, [f"island {i}" for i in islands])
+    ax.set_yticks(islands, [str(i) for i in islands])
     ax.set_ylim(min(islands) - 0.6, max(islands) + 0.6)
+    ax.set_ylabel("island")
     ax.set_xlabel("minutes since the run started")
     ax.grid(alpha=0.3, axis="x")
     figure.legend(loc="outside right upper")
-    ax.set_title("Timeline")
     return figure
 
 
 def confidence(run: Run) -> Figure:
     """The confidence a mutator stated for each child against the score change that followed."""
     table = analysis.confidence_changes(run)
+    title = "Confidence vs the score change that followed"
+    if run.calls.empty:
+        reason = analysis.no_llm_reason(run.config) or "no LLM call was made yet"
+        return _statement(title, f"{reason[:1].upper()}{reason[1:]}.")
+    if table.empty:
+        return _statement(title, f"{len(run.calls)} LLM call(s), no child with a stated confidence was scored.")
     figure = Figure(figsize=(6, 4.2), layout="constrained")
     ax = figure.subplots()
-    if run.calls.empty:
-        _say(ax, "no LLM calls in this run")
-        return figure
-    if table.empty:
-        _say(ax, f"{len(run.calls)} LLM call(s), no child with a stated confidence was scored")
-        return figure
+    ax.set_title(title)
     jitter = np.random.default_rng(0).uniform(-0.01, 0.01, len(table))
     for i, (kind, group) in enumerate(table.groupby("kind")):
         ax.scatter(group["confidence"], group["change"] + jitter[group.index], color=_colour(i), label=kind, alpha=0.8)
@@ -233,10 +319,10 @@ def confidence(run: Run) -> Figure:
     ax.axhline(0, color="0.7", linewidth=1)
     ax.set_xlim(-0.02, 1.02)
     ax.set_ylim(-1.05, 1.05)
-    ax.set_xlabel("stated confidence")
-    ax.set_ylabel("child − parent success on shared search seeds")
+    ax.set_xlabel("stated confidence (0 to 1)")
+    ax.set_ylabel("child − parent success, shared search seeds (%)")
+    ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
     ax.legend(loc="best")
-    ax.set_title("Confidence vs the score change that followed")
     return figure
 
 
@@ -245,26 +331,31 @@ def spend(run: Run) -> Figure:
     table = analysis.spend_over_time(run)
     figure = Figure(figsize=(12, 3.8), layout="constrained")
     episodes, llm = figure.subplots(1, 2)
+    figure.suptitle("Spend over the run's wall-clock time")
+    episodes.set_title("Episodes per split")
+    llm.set_title("LLM tokens and cost")
     if table.empty:
         _say(episodes, "nothing spent yet")
     else:
         for split in ("search", "selection", "held_out"):
             episodes.step(table["minutes"], table[f"{split}_episodes"], where="post", label=split)
         episodes.set_xlabel("minutes since the run started")
-        episodes.set_ylabel("episodes")
+        episodes.set_ylabel("episodes run (cumulative count)")
+        _counts(episodes)
         episodes.legend(loc="upper left")
         episodes.grid(alpha=0.3)
-    if run.calls.empty:
-        _say(llm, "no LLM calls in this run")
+    reason = analysis.token_reason(run)
+    if reason:
+        _say(llm, f"{'unknown' if len(run.calls) else 'none'}: {reason}")
     else:
         llm.step(table["minutes"], table["tokens"], where="post", color="tab:purple")
-        llm.set_ylabel("tokens (in + out + cache)", color="tab:purple")
+        llm.set_ylabel("tokens, in + out + cache (cumulative)", color="tab:purple")
+        _counts(llm)
         llm.set_xlabel("minutes since the run started")
         cost = llm.twinx()
         cost.step(table["minutes"], table["cost_usd"], where="post", color="tab:red", linestyle="--")
         cost.set_ylabel("cost (USD, dashed)", color="tab:red")
         llm.grid(alpha=0.3)
-    figure.suptitle("Spend")
     return figure
 
 
@@ -274,6 +365,7 @@ def ablation_curves(ablation: Ablation) -> Figure:
     curves = analysis.ablation_curves(ablation)
     figure = Figure(figsize=(8, 4.2), layout="constrained")
     ax = figure.subplots()
+    ax.set_title("Best so far per arm")
     if curves.empty or curves["mean"].isna().all():
         _say(ax, "no finished arm-repeat yet")
         return figure
@@ -282,12 +374,12 @@ def ablation_curves(ablation: Ablation) -> Figure:
         ax.step(group["candidates"], group["mean"], where="post", color=_colour(i), label=f"{arm} (n = {runs})")
         ax.fill_between(group["candidates"], group["low"], group["high"], step="post", color=_colour(i), alpha=0.15)
     ax.axhline(ablation.target, color="0.5", linestyle=":", label=f"target {ablation.target:.0%}")
-    ax.set_ylim(-0.03, 1.03)
+    _rates(ax)
+    _counts(ax, "x")
     ax.set_xlabel(AXES["candidates"])
-    ax.set_ylabel("best success (confirmed)")
+    ax.set_ylabel("best confirmed success (%), mean over repeats")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
-    ax.set_title("Best so far per arm")
     return figure
 
 
@@ -296,6 +388,7 @@ def ablation_held_out(ablation: Ablation) -> Figure:
     table, per_run = analysis.ablation_table(ablation), analysis.ablation_runs(ablation)
     figure = Figure(figsize=(6, 4.2), layout="constrained")
     ax = figure.subplots()
+    ax.set_title("Final held-out success per arm (dots: repeats)")
     if per_run["held_out"].isna().all():
         _say(ax, "no held-out scores yet")
         return figure
@@ -309,8 +402,9 @@ def ablation_held_out(ablation: Ablation) -> Figure:
         ax.scatter(i + np.linspace(-0.12, 0.12, len(values)), values, color="k", s=18, zorder=3)
     ax.set_xticks(range(len(table)), table["arm"])
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("held-out success of the best program")
-    ax.set_title("Final held-out success per arm (dots: repeats)")
+    ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
+    ax.set_xlabel("arm")
+    ax.set_ylabel("held-out success of the best program (%)")
     return figure
 
 
@@ -321,6 +415,7 @@ def ablation_budget(ablation: Ablation) -> Figure:
     budget = int(ablation.manifest.get("search", {}).get("budget", 0))
     figure = Figure(figsize=(6, 4.2), layout="constrained")
     ax = figure.subplots()
+    ax.set_title("Budget to reach the target (above the line: never)")
     if per_run.empty:
         _say(ax, "no finished arm-repeat yet")
         return figure
@@ -334,8 +429,9 @@ def ablation_budget(ablation: Ablation) -> Figure:
             ax.hlines(median, i - 0.25, i + 0.25, color="k", label="median" if i == 0 else None)
     ax.axhline(budget, color="0.5", linestyle=":", label=f"budget {budget}")
     ax.set_xticks(range(len(arms)), arms)
-    ax.set_ylabel(f"candidates to reach {ablation.target:.0%}")
+    ax.set_xlabel("arm")
+    ax.set_ylabel(f"candidates to reach {ablation.target:.0%} (count)")
+    _counts(ax)
     ax.set_ylim(-0.5, budget * 1.1 + 2)
     ax.legend(loc="best")
-    ax.set_title("Budget to reach the target (above the line: never)")
     return figure
