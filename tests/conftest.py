@@ -44,6 +44,27 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> MadeRun:
     return MadeRun(path, run(small(seed=1), out=path, quiet=True))
 
 
+@pytest.fixture(scope="session")
+def failing_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real Lift run whose best still fails: its only seed program (blind) never grasps."""
+    import shutil
+    from dataclasses import replace
+
+    from engine_support import ISLANDS_DIR, small
+
+    from evo_aor.search import run
+
+    root = tmp_path_factory.mktemp("failing")
+    islands = root / "islands" / "lift"
+    islands.mkdir(parents=True)
+    shutil.copy(ISLANDS_DIR / "lift" / "blind.py", islands)
+    config = small(
+        islands=1, budget=1, search_seeds=2, selection_seeds=0, held_out_seeds=0, islands_dir=str(islands.parent)
+    )
+    run(replace(config, horizon=30), out=root / "run", quiet=True)
+    return root / "run"
+
+
 @dataclass(frozen=True)
 class MadeAblation:
     """A real ablation (2 arms x 1 repeat, budget 2) made once: its directory, argv and printed table."""

@@ -9,23 +9,22 @@ import json
 import re
 import shutil
 import sqlite3
-from dataclasses import replace
 
 import cv2
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from engine_support import ISLANDS_DIR, small
+from engine_support import ISLANDS_DIR
 
-from evo_aor import ablate, analysis, replay, report
+from evo_aor import ablate, analysis, plots, replay, report
 from evo_aor.cli import run_cli
 from evo_aor.config import SearchConfig
 from evo_aor.results import load
-from evo_aor.search import run as search
 
 SECTIONS = [
     "Summary",
     "Islands",
+    "Strategy families per island",
     "Best so far",
     "Lineage of the best program",
     "Diversity over time",
@@ -33,6 +32,7 @@ SECTIONS = [
     "Timeline: migrations, restarts and other events",
     "Confidence vs score change",
     "Tokens, cost and episodes spent",
+    "Programs",
     "Best program",
     "Remaining failures of the best program",
 ]
@@ -84,22 +84,114 @@ def test_the_report_is_one_self_contained_html_file(small_run, tmp_path):
     assert re.findall(r'<img[^>]+src="(?!data:)', html) == []  # nothing outside the file
     best = small_run.summary.best_program
     assert "STRATEGY = " in html and f"program {best}:" in html
+    # The settings open the page, before the summary.
+    assert html.index('<dl class="settings">') < html.index("<h2>Summary</h2>")
 
 
-def test_the_report_shows_key_frames_of_the_best_programs_remaining_failures(tmp_path):
-    # A run whose best still fails: its only seed program never grasps.
-    islands = tmp_path / "islands" / "lift"
-    islands.mkdir(parents=True)
-    shutil.copy(ISLANDS_DIR / "lift" / "blind.py", islands)
-    only_blind = str(islands.parent)
-    config = small(islands=1, budget=1, search_seeds=2, selection_seeds=0, held_out_seeds=0, islands_dir=only_blind)
-    search(replace(config, horizon=30), out=tmp_path / "run", quiet=True)
-    assert run_cli(report.main, [str(tmp_path / "run"), "--failures", "2"]) == 0
-    html = (tmp_path / "run" / "report.html").read_text()
-    assert len(re.findall(r"<h3>search seed \d+</h3>", html)) == 2
+EXAMPLE = "results/examples/inbox-stack"  # an inbox LLM run: long reasoning, no token counts
+
+
+def values(table) -> dict[str, str]:
+    return dict(zip(table.iloc[:, 0], table["value"], strict=True))
+
+
+def test_the_report_header_names_evidence_model_arm_and_budgets_or_says_why_not(small_run, tmp_path):
+    inbox = load(EXAMPLE)
+    settings, spent = values(analysis.settings(inbox)), values(analysis.results_summary(inbox))
+    assert settings["mutator"] == "llm (inbox)" and settings["arm"] == "1 island"
+    assert settings["budget"] == "6 candidates" and settings["LLM call limit"] == "none"
+    assert settings["evidence"] == "not recorded in the run's config"
+    assert settings["model"] == "not recorded: inbox replies are written outside the run"
+    # Tokens of an inbox run are unknown, not zero.
+    assert spent["LLM calls"] == "6 (inbox)"
+    assert spent["tokens and cost"] == "unknown: the inbox backend has no token counts (its replies are files)"
+    assert not any(v in ("0 / 0", "$0.00") for v in spent.values())
+
+    # Keys a newer run records: the evidence preset, the arm, and who answered (its manifest).
+    newer = tmp_path / "inbox-stack"
+    shutil.copytree(analysis.CHECKOUT / EXAMPLE, newer)
+    with (newer / "config.toml").open("a") as config:
+        config.write('evidence = "paper"\narm = "single"\n')
+    (newer / "manifest.toml").write_text('model = "a multimodal model, request folder only"\n')
+    settings = values(analysis.settings(load(newer)))
+    assert settings["evidence"] == "paper" and settings["arm"] == "single: 1 island"
+    assert settings["model"] == "a multimodal model, request folder only"
+
+    tune = load(small_run.path)
+    settings, spent = values(analysis.settings(tune)), values(analysis.results_summary(tune))
+    no_llm = "does not apply: a tune run makes no LLM calls"
+    assert [settings[k] for k in ("model", "evidence", "LLM call limit", "cost limit")] == [no_llm] * 4
+    assert settings["arm"] == "2 islands" and settings["episode limit"] == "none"
+    assert spent["LLM calls, tokens, cost"] == "none: a tune run makes no LLM calls"
+
+
+def test_an_ablation_run_shows_its_arm_and_each_island_its_families(tiny_ablation):
+    single, islands = (load(tiny_ablation.path / f"{arm}-r0") for arm in ("single", "islands"))
+    assert analysis.arm_text(single) == "single: single lineage (one island, always mutating the current best)"
+    assert analysis.arm_text(islands) == "islands: 2 islands"
+    # The single lineage's one island was founded with both seed programs: two families lived there.
+    spans = analysis.family_spans(single)
+    assert list(zip(spans["island"], spans["family"], strict=True)) == [(0, "blind"), (0, "grasp")]
+    assert spans["held_at_end"].all() and (spans["until_candidates"] == 2).all()
+    figure = plots.families(single)
+    ax = figure.axes[0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["island 0: blind", "island 0: grasp"]
+    assert len(ax.patches) == 2 and all(float(t).is_integer() for t in ax.get_xticks())
+
+
+def panel_texts(figure) -> list[str]:
+    """The words written in a figure's panels, each on one line."""
+    return [" ".join(text.get_text().split()) for ax in figure.axes for text in ax.texts]
+
+
+def test_every_figure_has_a_title_count_axes_integer_ticks_and_flat_data_in_words(small_run):
+    inbox, tune = load(EXAMPLE), load(small_run.path)
+    for run in (inbox, tune):
+        best = analysis.best_program(run)
+        for figure in (
+            plots.families(run),
+            plots.best_so_far(run),
+            plots.lineage(run, best),
+            plots.diversity(run),
+            plots.failure_modes(run),
+            plots.timeline(run),
+            plots.confidence(run),
+            plots.spend(run),
+        ):
+            title = plots.title_of(figure)
+            assert title
+            drawn = [ax for ax in figure.axes if ax.axison]  # a lineage drawing or a statement has no axes
+            if drawn:
+                assert any(ax.get_xlabel() for ax in drawn) and any(ax.get_ylabel() for ax in drawn), title
+    # The inbox run held one family all along: said in words, not drawn as a flat line at 1.
+    diversity = plots.diversity(inbox)
+    families, descriptors = diversity.axes[:2]
+    assert "constant: every island held 1 strategy family throughout" in panel_texts(diversity)
+    assert not families.lines and descriptors.lines
+    assert all(float(t).is_integer() for t in descriptors.get_yticks())
+    assert "(count)" in descriptors.get_ylabel()
+    outcomes = plots.failure_modes(inbox).axes[0]
+    assert all(float(t).is_integer() for t in (*outcomes.get_xticks(), *outcomes.get_yticks()))
+    assert "unknown: the inbox backend has no token counts (its replies are files)" in panel_texts(plots.spend(inbox))
+    # The tune run: one family per island and no best that ever changed, each said in one line.
+    assert panel_texts(plots.families(tune)) == [
+        "Each island held one strategy family from its founding to the end: island 0: blind; island 1: grasp."
+    ]
+    assert panel_texts(plots.confidence(tune)) == ["A tune run makes no LLM calls."]
+
+
+def test_the_report_shows_key_frames_of_the_best_programs_remaining_failures(failing_run):
+    assert run_cli(report.main, [str(failing_run), "--failures", "2"]) == 0  # written to RUN_DIR/report.html
+    html = (failing_run / "report.html").read_text()
+    seeds = re.findall(r"<h3>search seed (\d+)</h3>", html)
+    assert len(seeds) == 2
     assert html.count("run again with frames") == 2
     frames = [image for image in images(html) if image.shape == (256, 512, 3)]  # agentview | side
     assert len(frames) >= 4  # at least the start and the last step of each episode
+    # Under every frame: its seed, step and phase.
+    captions = re.findall(r"<figcaption>seed (\d+), step \d+, phase ([^ <]+) \(([^)<]+)\)</figcaption>", html)
+    assert len(captions) == len(frames) and {seed for seed, _, _ in captions} == set(seeds)
+    assert all(phase for _, phase, _ in captions)
 
 
 # == replay =========================================================================================
