@@ -52,7 +52,7 @@ def _say(ax, text: str) -> None:
 
 def _statement(title: str, text: str) -> Figure:
     """A figure that states in words what its data is (constant, or nothing yet), under its title."""
-    figure = Figure(figsize=(12, 1.6), layout="constrained")
+    figure = Figure(figsize=(12, 1.1), layout="constrained")
     ax = figure.subplots()
     ax.text(0.5, 0.5, textwrap.fill(text, 110), ha="center", va="center", transform=ax.transAxes, fontsize=11)
     ax.axis("off")
