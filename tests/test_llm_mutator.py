@@ -12,6 +12,7 @@ import pytest
 from engine_support import BLIND, llm_config
 from llm_server import MessagesServer, Scripted
 
+from evo_aor import analysis
 from evo_aor.results import load
 from evo_aor.search import run as search
 
@@ -111,6 +112,18 @@ def test_faults_were_retried_and_every_call_is_recorded_with_tokens_and_cost(ant
     assert len(prompt["images"]) == 2 and "## Per seed" in prompt["text"]
 
 
+def test_the_report_header_and_summary_show_the_model_tokens_and_cost_of_an_anthropic_run(anthropic_run):
+    _, run, _, _ = anthropic_run
+    settings = dict(zip(analysis.settings(run).iloc[:, 0], analysis.settings(run)["value"], strict=True))
+    spent = dict(zip(analysis.results_summary(run).iloc[:, 0], analysis.results_summary(run)["value"], strict=True))
+    assert settings["mutator"] == "llm (anthropic)" and settings["model"] == run.config["model"]
+    assert settings["arm"].startswith("single lineage")
+    assert spent["LLM calls"] == "5 (anthropic)" and analysis.token_reason(run) is None
+    calls = run.calls
+    assert spent["tokens in / out"] == f"{calls['input_tokens'].sum():,} / {calls['output_tokens'].sum():,}"
+    assert spent["cost"] == f"${calls['cost_usd'].sum():.2f}"
+
+
 def test_children_are_evaluated_with_their_diagnosis_confidence_and_lineage(anthropic_run):
     summary, run, server, _ = anthropic_run
     children = run.programs[run.programs["mutation_kind"] == "reflect"].sort_values("id")
@@ -136,6 +149,9 @@ def test_replay_reproduces_the_run(anthropic_run, tmp_path):
     original = run.programs.sort_values("id")[["mutation_kind", "code_hash", "status"]].values.tolist()
     assert again.programs.sort_values("id")[["mutation_kind", "code_hash", "status"]].values.tolist() == original
     assert replayed.best_program == summary.best_program
+    # Its report names the recorded model and spends no tokens (the recorded counts are the original's).
+    assert analysis.model_text(again) == f"{run.config['model']}, replayed from {source_tmp / 'run'}"
+    assert analysis.token_reason(again) == "a replay spends no tokens (its replies were recorded in an earlier run)"
 
 
 def test_inbox_backend_waits_for_reply_json_and_goes_on(tmp_path):
