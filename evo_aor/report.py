@@ -63,6 +63,7 @@ pre { background: #f7f7f7; padding: .8em; font-size: .85em; white-space: pre-wra
 .frames { display: flex; flex-wrap: wrap; gap: .8em; }
 .frames figure { margin: 0; max-width: 512px; }
 .note { color: #555; }
+@media (max-width: 1100px) { body { padding: 0 .8em; } table { font-size: .8em; } td, th { padding: .2em .35em; } }
 """
 
 
