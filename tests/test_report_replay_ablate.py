@@ -80,7 +80,8 @@ def test_the_report_is_one_self_contained_html_file(small_run, tmp_path):
         assert f"<h2>{section}</h2>" in html, section
     assert "Diff from its seed program" in html
     decoded = images(html)
-    assert len(decoded) >= 7 and all(image is not None and image.shape[0] > 100 for image in decoded)
+    # Every figure decodes, at least 6 inches wide at 90 dpi (a statement in words is a short strip).
+    assert len(decoded) >= 8 and all(image is not None and image.shape[1] >= 540 for image in decoded)
     assert re.findall(r'<img[^>]+src="(?!data:)', html) == []  # nothing outside the file
     best = small_run.summary.best_program
     assert "STRATEGY = " in html and f"program {best}:" in html
