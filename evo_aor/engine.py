@@ -1011,7 +1011,8 @@ class Engine:
         return self._view(meta.parent_ids[0])
 
     def _lineage(self, program_id: int, limit: int = 12) -> tuple[LineageEntry, ...]:
-        """Every attempt made from this program and its ancestors, oldest first (the last `limit`)."""
+        """Every attempt made from this program and its ancestors, oldest first (the last `limit`),
+        each compared with its parent on the search seeds the child ran."""
         chain = [program_id]
         while True:
             meta = self.meta[chain[-1]]
@@ -1023,12 +1024,9 @@ class Engine:
         for child in sorted(self.meta.values(), key=lambda m: m.id):
             if not child.parent_ids or child.parent_ids[0] not in ancestors or child.kind in COPY_KINDS:
                 continue
-            evaluated = bool(self._results(child.id, "search"))
-            change = (
-                self._score(child.id, "search").rate - self._score(child.parent_ids[0], "search").rate
-                if evaluated
-                else None
-            )
+            ran = sorted(self._results(child.id, "search"))
+            parent = score_on(self._results(child.parent_ids[0], "search"), ran)
+            mine = score_on(self._results(child.id, "search"), ran)
             entries.append(
                 LineageEntry(
                     child.id,
@@ -1037,24 +1035,30 @@ class Engine:
                     child.strategy,
                     child.diagnosis,
                     child.confidence,
-                    change,
+                    mine.rate - parent.rate if ran and parent.n == len(ran) else None,
                     child.status,
                     child.id in ancestors,
+                    seeds_compared=len(ran),
+                    search_seeds=len(self.splits.search),
                 )
             )
         return tuple(entries[-limit:])
 
     def _tabu(self) -> tuple[TabuEntry, ...]:
-        best: dict[tuple[int, str], int] = {}
-        for island in self.islands:
-            for program_id in island.members:
-                key = (island.index, self.meta[program_id].family)
-                if key not in best or self._score(program_id, "search").key > self._score(best[key], "search").key:
-                    best[key] = program_id
-        return tuple(
-            TabuEntry(island, family, self.meta[p].strategy, self._score(p, "search"))
-            for (island, family), p in sorted(best.items())
-        )
+        """Every strategy tried on the run, on every island, with its best confirmed score and
+        whether a program with it still lives on an island (restarts do not erase what was tried)."""
+        alive = {p for island in self.islands for p in island.members}
+        tried: dict[tuple[int, str, str], list[int]] = {}
+        for meta in sorted(self.meta.values(), key=lambda m: m.id):
+            if meta.kind in COPY_KINDS or not self._results(meta.id, "search"):
+                continue
+            tried.setdefault((meta.island, meta.family, meta.strategy), []).append(meta.id)
+        entries = []
+        for (island, family, strategy), programs in tried.items():
+            best = max(programs, key=lambda p: self._confirmed(p).admission_key)
+            living = any(self.meta[m].origin in programs for m in alive)  # itself, a migrant or a reseed
+            entries.append(TabuEntry(island, family, strategy, self._confirmed(best), alive=living))
+        return tuple(sorted(entries, key=lambda e: (e.island, e.family, e.strategy)))
 
     # == bookkeeping ============================================================================
 

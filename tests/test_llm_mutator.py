@@ -80,7 +80,7 @@ def test_requests_carry_images_the_tool_cache_markers_and_no_key(anthropic_run):
         "Failure modes:",
         "## Failure episodes",
         "## Lineage memory",
-        "## Strategies already tried",
+        "## Every strategy tried on this run",
         "Every seed failed",
         "```python",
     ):
@@ -141,7 +141,7 @@ def test_children_are_evaluated_with_their_diagnosis_confidence_and_lineage(anth
     # earlier attempt is in the lineage memory with its diagnosis, confidence and result.
     first_child = int(children.iloc[0]["id"])
     assert f"program {first_child} from 1 (reflect): diagnosis [stops_too_early]" in second_reflect
-    assert "confidence 0.60, success +0% vs its parent" in second_reflect
+    assert "confidence 0.60, success +0% vs its parent on the same 3 search seeds" in second_reflect
 
 
 def test_replay_reproduces_the_run(anthropic_run, tmp_path):

@@ -42,17 +42,23 @@ class LineageEntry:
     strategy: str
     diagnosis: tuple[str, ...]
     confidence: float | None
-    score_change: float | None  # child rate minus parent rate, on the same seeds (None: not evaluated)
+    score_change: float | None  # child rate minus parent rate on the seeds the child ran (None: none)
     status: str  # evaluated, stopped (by the cascade), duplicate, rejected
     kept: bool  # an ancestor of the program being mutated now
+    seeds_compared: int = 0  # search seeds the child ran (fewer than all when the cascade stopped it)
+    search_seeds: int = 0  # search seeds of the run
 
 
 @dataclass(frozen=True)
 class TabuEntry:
+    """A strategy tried on the run: where, its best confirmed score (search plus selection seeds),
+    and whether a program with it still lives on an island."""
+
     island: int
     family: str
     strategy: str
     score: Score
+    alive: bool = True
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from evo_aor import evidence
 from evo_aor.edits import EditError, apply_edits
 from evo_aor.llm.schema import SubmissionError, parse_submission
 from evo_aor.llm.types import ImagePart, LLMBackend, LLMReply, LLMRequest, TextPart
-from evo_aor.mutators.base import MutationContext, ProgramView, Proposal, ProposalBudget
+from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, Proposal, ProposalBudget
 from evo_aor.program import Program
 from evo_aor.prompting import Prompts
 from evo_aor.rundir import DATABASE_FILE, RunDirectory
@@ -327,7 +327,11 @@ def _failure_class(reply: LLMReply) -> str:
 def _tabu_text(context: MutationContext) -> str:
     if not context.tabu:
         return "(none yet)"
-    return "\n".join(f'- island {t.island}, {t.family}: "{t.strategy}" best {t.score.text()}' for t in context.tabu)
+    return "\n".join(
+        f'- island {t.island}, {t.family}: "{t.strategy}", best confirmed {t.score.text()}, '
+        + ("still on the island" if t.alive else "gone (removed by a restart or reset)")
+        for t in context.tabu
+    )
 
 
 def _lineage_text(context: MutationContext) -> str:
@@ -335,7 +339,7 @@ def _lineage_text(context: MutationContext) -> str:
         return "(no earlier attempts on this lineage)"
     lines = []
     for entry in context.lineage:
-        change = "not evaluated" if entry.score_change is None else f"success {entry.score_change:+.0%} vs its parent"
+        change = "not evaluated" if entry.score_change is None else _change_text(entry)
         confidence = "?" if entry.confidence is None else f"{entry.confidence:.2f}"
         diagnosis = ", ".join(entry.diagnosis) or "-"
         fate = "kept (an ancestor of this program)" if entry.kept else entry.status
@@ -344,6 +348,15 @@ def _lineage_text(context: MutationContext) -> str:
             f'strategy "{entry.strategy}", confidence {confidence}, {change}, {fate}'
         )
     return "\n".join(lines)
+
+
+def _change_text(entry: LineageEntry) -> str:
+    if entry.seeds_compared == entry.search_seeds:
+        return f"success {entry.score_change:+.0%} vs its parent on the same {entry.seeds_compared} search seeds"
+    return (
+        f"success {entry.score_change:+.0%} vs its parent on the {entry.seeds_compared} of "
+        f"{entry.search_seeds} search seeds it ran before the cascade stopped it"
+    )
 
 
 def _regression(context: MutationContext) -> str:
