@@ -13,17 +13,28 @@ LIFT_MIN_M = 0.03
 
 
 def classify_failure(outcome: EpisodeOutcome, task: Task) -> str:
-    """The dominant failure mode of an unsuccessful episode, from the simulator's diagnostics."""
+    """The dominant failure mode of an unsuccessful episode, from the simulator's diagnostics.
+
+    Tasks that carry objects: never_reached, grasp_miss, pushed_target, lift_failed, dropped (no
+    release needed), never_released, fingers_hit_target, misplaced. Tasks with nothing to carry (a
+    handle to work, a surface to wipe): never_reached, no_contact (the hand came close but touched
+    none of the task's things), pushed_target, incomplete (touched, but success never held)."""
     if outcome.steps == 0:
         return "no_steps"
     if outcome.exceptions > 0.5 * outcome.steps:
         return "exceptions"
     d = outcome.diagnostics
+    reached = outcome.min_eef_target_dist is not None and outcome.min_eef_target_dist <= REACH_TOLERANCE_M
+    pushed = any(moved > PUSH_TOLERANCE_M for moved in d["watched_displacement_m"].values())
+    if not task.grasp_objects:
+        if not reached:
+            return "never_reached"
+        if not any(d["finger_contact_steps"].values()):
+            return "no_contact"
+        return "pushed_target" if pushed else "incomplete"
     if d["grasp_steps"] == 0:
-        reached = outcome.min_eef_target_dist is not None and outcome.min_eef_target_dist <= REACH_TOLERANCE_M
         return "grasp_miss" if reached else "never_reached"
-    watched = task.watched_object
-    if watched is not None and d["watched_displacement_m"] > PUSH_TOLERANCE_M:
+    if pushed:
         return "pushed_target"
     if d["max_lift_m"] < LIFT_MIN_M:
         return "lift_failed"
@@ -31,7 +42,7 @@ def classify_failure(outcome: EpisodeOutcome, task: Task) -> str:
         return "dropped" if d["grasp_losses"] else "lift_failed"
     if d["final_grasped"]:
         return "never_released"
-    if watched is not None and d["finger_contact_steps"].get(watched, 0) > 0:
+    if any(d["finger_contact_steps"].get(name, 0) > 0 for name in task.watched_objects):
         return "fingers_hit_target"
     return "misplaced"
 

@@ -33,7 +33,7 @@ DONE_PHASE = "done"
 class EpisodeConfig:
     """How an episode is run; the same config and seed give the same trajectory."""
 
-    horizon: int | None = None  # None: the task's default (Lift 500, PickPlaceCan 1000, Stack 1000)
+    horizon: int | None = None  # None: the task's default (its `default_horizon`)
     success_hold_steps: int = 5  # success must hold this many consecutive steps to end early
     image_size: int = 256
     limits: PolicyLimits = field(default_factory=PolicyLimits)
@@ -133,6 +133,7 @@ class _EpisodeRunner:
         proprio = self.sim.reset(self.seed)
         self.initial = self.sim.truth()
         self.outcome.initial_object_positions = _lists(self.initial.object_positions)
+        self.outcome.initial_object_yaws = {name: round(yaw, 4) for name, yaw in self.initial.object_yaws.items()}
         self.outcome.cameras = {name: self.sim.camera(name).to_dict() for name in (AGENT_CAMERA, SIDE_CAMERA)}
         self._diagnostics_start()
         policy = PolicyProcess(self.config.limits)
@@ -150,7 +151,11 @@ class _EpisodeRunner:
         try:
             started_policy = time.monotonic()
             phase = policy.start(
-                self.program.source, self.seed, self.outcome.cameras[AGENT_CAMERA], self.sim.control_period
+                self.program.source,
+                self.seed,
+                self.outcome.cameras[AGENT_CAMERA],
+                self.sim.control_period,
+                self.task.action_size,
             )
             self._startup_s = time.monotonic() - started_policy
         except PolicyFailure as failure:
@@ -184,6 +189,10 @@ class _EpisodeRunner:
             held = held + 1 if state.success else 0
             if held >= self.config.success_hold_steps:
                 outcome.success = True
+                break
+            if state.termination is not None and not state.success:
+                outcome.failure_mode, reason = state.termination
+                outcome.failure = f"step {step}: {reason}"
                 break
             if reply.phase == DONE_PHASE:
                 outcome.success = state.success
@@ -219,8 +228,9 @@ class _EpisodeRunner:
             if outcome.first_exception is None:
                 outcome.first_exception = reply.error
                 outcome.first_traceback = reply.traceback
-            action = np.zeros(7)
-            action[6] = self._gripper_command  # a safe stop must not drop what it holds
+            action = np.zeros(self.task.action_size)
+            if self.task.has_gripper:
+                action[6] = self._gripper_command  # a safe stop must not drop what it holds
             return action
         action = reply.action.copy()
         finite = np.isfinite(action)
@@ -230,7 +240,8 @@ class _EpisodeRunner:
         clipped = np.clip(action, self.sim.action_low, self.sim.action_high)
         if not np.array_equal(clipped, action):
             outcome.clamped_actions += 1
-        self._gripper_command = float(clipped[6])
+        if self.task.has_gripper:
+            self._gripper_command = float(clipped[6])
         return clipped
 
     def _record_phase(self, step: int, reply, state: SimState) -> None:
@@ -295,17 +306,18 @@ class _EpisodeRunner:
     # -- diagnostics ---------------------------------------------------------------------------
 
     def _diagnostics_start(self) -> None:
-        names = self.task.objects
-        self._contact_steps = dict.fromkeys(names, 0)
-        self._first_contact: dict[str, int | None] = dict.fromkeys(names, None)
+        task, initial = self.task, self.initial
+        self._contact_steps = dict.fromkeys(initial.finger_contacts, 0)
+        self._first_contact: dict[str, int | None] = dict.fromkeys(initial.finger_contacts, None)
         self._grasp_steps = 0
+        self._grasp_steps_by_object = dict.fromkeys(task.grasp_objects, 0)
         self._first_grasp: int | None = None
         self._grasp_losses = 0
-        self._was_grasped = False
+        self._was_holding = False
+        self._rest_z = {name: float(initial.object_positions[name][2]) for name in task.grasp_objects}
         self._max_lift = 0.0
-        self._rest_z = float(self.initial.object_positions[self.task.grasp_object][2])
-        self._max_displacement = 0.0
-        self._best_staged = self.initial.staged_reward
+        self._max_displacement = dict.fromkeys(task.watched_objects, 0.0)
+        self._best_staged = initial.staged_reward
         self._min_dist = float("inf")
 
     def _diagnostics_update(self, step: int, state: SimState) -> None:
@@ -314,27 +326,26 @@ class _EpisodeRunner:
                 self._contact_steps[name] += 1
                 if self._first_contact[name] is None:
                     self._first_contact[name] = step
-        if state.grasped:
+        for name, grasped in state.grasped.items():
+            self._grasp_steps_by_object[name] += grasped
+        if state.holding:
             self._grasp_steps += 1
             if self._first_grasp is None:
                 self._first_grasp = step
-        elif self._was_grasped:
+        elif self._was_holding:
             self._grasp_losses += 1
-        self._was_grasped = state.grasped
+        self._was_holding = state.holding
         # Objects are placed about 1 cm above the table and drop at the start: heights are measured
         # from the lowest point seen so far (the resting height), displacement in x-y only.
-        grasp_object = self.task.grasp_object
-        height = float(state.object_positions[grasp_object][2])
-        self._rest_z = min(self._rest_z, height)
-        self._max_lift = max(self._max_lift, height - self._rest_z)
-        watched = self.task.watched_object
-        if watched is not None:
-            moved = state.object_positions[watched][:2] - self.initial.object_positions[watched][:2]
-            self._max_displacement = max(self._max_displacement, float(np.linalg.norm(moved)))
+        for name in self._rest_z:
+            height = float(state.object_positions[name][2])
+            self._rest_z[name] = min(self._rest_z[name], height)
+            self._max_lift = max(self._max_lift, height - self._rest_z[name])
+        for name in self._max_displacement:
+            moved = state.object_positions[name][:2] - self.initial.object_positions[name][:2]
+            self._max_displacement[name] = max(self._max_displacement[name], float(np.linalg.norm(moved)))
         self._best_staged = max(self._best_staged, state.staged_reward)
-        self._min_dist = min(
-            self._min_dist, float(np.linalg.norm(state.eef_pos - state.object_positions[grasp_object]))
-        )
+        self._min_dist = min(self._min_dist, state.reach_distance)
         self._final_state = state
 
     def _finish(self, renders_before: int, started: float) -> None:
@@ -354,14 +365,14 @@ class _EpisodeRunner:
         outcome.diagnostics = {
             "finger_contact_steps": self._contact_steps,
             "first_finger_contact": self._first_contact,
-            "grasp_steps": self._grasp_steps,
+            "grasp_steps": self._grasp_steps,  # steps holding any grasp object
+            "grasp_steps_by_object": self._grasp_steps_by_object,
             "first_grasp_step": self._first_grasp,
             "grasp_losses": self._grasp_losses,
             "max_lift_m": round(self._max_lift, 4),
-            "watched_object": self.task.watched_object,
-            "watched_displacement_m": round(self._max_displacement, 4),  # x-y
+            "watched_displacement_m": {k: round(v, 4) for k, v in self._max_displacement.items()},  # x-y
             "final_object_positions": _lists(final.object_positions),
-            "final_grasped": final.grasped,
+            "final_grasped": final.holding,
         }
         if self.frames_dir is not None and outcome.steps > 0:
             self._frame_cache = {}

@@ -5,6 +5,7 @@ program's estimated object positions against the true ones).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,11 +25,13 @@ ESTIMATE_COLOUR = (255, 0, 255)  # RGB: where the program thinks it is
 def seed_table(outcomes: Sequence[EpisodeOutcome]) -> str:
     """One markdown row per seed: success, failure reason, final phase, steps, min distance, start."""
     rows = [
-        "| seed | ok | failure | final phase | steps | min eef-object (cm) | initial positions (m) |",
+        "| seed | ok | failure | final phase | steps | min eef-object (cm) | initial x, y (m), yaw (deg) |",
         "|---|---|---|---|---|---|---|",
     ]
     for o in sorted(outcomes, key=lambda o: o.seed):
-        start = "; ".join(f"{name} ({p[0]:+.3f}, {p[1]:+.3f})" for name, p in o.initial_object_positions.items())
+        start = "; ".join(
+            _initial_state(name, p, o.initial_object_yaws.get(name)) for name, p in o.initial_object_positions.items()
+        )
         distance = "-" if o.min_eef_target_dist is None else f"{100 * o.min_eef_target_dist:.1f}"
         failure = (o.failure_mode or "") if o.success is False else ""
         rows.append(
@@ -70,13 +73,15 @@ def episode_summary(outcome: EpisodeOutcome) -> str:
             f"{k}: {v} steps (first at {d['first_finger_contact'].get(k)})"
             for k, v in d["finger_contact_steps"].items()
         )
+        by_object = d.get("grasp_steps_by_object", {})
+        held = f" ({', '.join(f'{k} {v}' for k, v in by_object.items())})" if len(by_object) > 1 else ""
         lines.append(
-            f"- finger contacts: {contacts}; grasped {d['grasp_steps']} steps "
+            f"- finger contacts: {contacts or 'none'}; grasped {d['grasp_steps']} steps{held} "
             f"(first at {d['first_grasp_step']}), grasp lost {d['grasp_losses']} times, "
             f"max lift {_cm(d['max_lift_m'])}"
         )
-        if d.get("watched_object"):
-            lines.append(f"- {d['watched_object']} was displaced by up to {_cm(d['watched_displacement_m'])}")
+        for name, moved in _watched_displacements(d).items():
+            lines.append(f"- {name} was displaced by up to {_cm(moved)}")
     errors = [e for e in outcome.perception_error if any(v is not None for v in e["error_m"].values())]
     if errors:
         text = "; ".join(
@@ -133,7 +138,7 @@ def initial_state_hint(outcomes: Sequence[EpisodeOutcome]) -> str:
             f"{also} of {len(passed)} successes): a systematic weakness in that region."
         )
     return (
-        "Failures show no clear relation to the initial object positions: they look stochastic, so small "
+        "Failures show no clear relation to the initial object positions or yaws: they look stochastic, so small "
         "threshold or gain changes may not help; look for what differs inside the failing episodes."
     )
 
@@ -214,6 +219,19 @@ def _mark(image, camera: Camera, position, scale: float, colour, shape: str) -> 
         cv2.drawMarker(image, point, colour, cv2.MARKER_CROSS, 10, 1, cv2.LINE_AA)
 
 
+def _initial_state(name: str, position, yaw: float | None) -> str:
+    turned = "" if yaw is None else f", {math.degrees(yaw):+.0f}"
+    return f"{name} ({position[0]:+.3f}, {position[1]:+.3f}{turned})"
+
+
+def _watched_displacements(diagnostics: dict) -> dict[str, float]:
+    moved = diagnostics.get("watched_displacement_m", {})
+    if isinstance(moved, dict):
+        return moved
+    # Outcomes recorded before tasks could watch several objects kept one name and one number.
+    return {diagnostics["watched_object"]: moved} if diagnostics.get("watched_object") else {}
+
+
 def _initial_features(outcomes: Sequence[EpisodeOutcome]) -> dict[str, dict[int, float]]:
     features: dict[str, dict[int, float]] = {}
     for o in outcomes:
@@ -221,6 +239,8 @@ def _initial_features(outcomes: Sequence[EpisodeOutcome]) -> dict[str, dict[int,
         for name, p in positions.items():
             features.setdefault(f"{name} x", {})[o.seed] = float(p[0])
             features.setdefault(f"{name} y", {})[o.seed] = float(p[1])
+        for name, yaw in o.initial_object_yaws.items():
+            features.setdefault(f"{name} yaw (rad)", {})[o.seed] = float(yaw)
         names = sorted(positions)
         for i, a in enumerate(names):
             for b in names[i + 1 :]:

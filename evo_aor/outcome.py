@@ -16,13 +16,13 @@ class EpisodeOutcome:
     success: bool = False
     steps: int = 0
     failure: str | None = None  # one line an LLM can act on; None on success
-    failure_mode: str | None = None  # a category: grasp_miss, pushed_target, timeout, ...
+    failure_mode: str | None = None  # a category: grasp_miss, pushed_target, timeout, arm_collision, ...
     reward: float = 0.0  # the env's return (sparse task reward summed over steps)
     best_staged_reward: float = 0.0  # best progress in [0, 1] (reach, grasp, lift, place)
     final_staged_reward: float = 0.0
     final_phase: str = "?"
     phase_log: list[list] = field(default_factory=list)  # [step, phase] at every change
-    min_eef_target_dist: float | None = None  # metres, end effector to the object to grasp
+    min_eef_target_dist: float | None = None  # metres, end effector to the nearest of the task's reach points
     oscillation: bool = False
     exceptions: int = 0
     first_exception: str | None = None
@@ -34,6 +34,7 @@ class EpisodeOutcome:
     perception_error: list[dict] = field(default_factory=list)  # at the start and each phase change
     diagnostics: dict = field(default_factory=dict)  # finger contacts, watched-object displacement, ...
     initial_object_positions: dict = field(default_factory=dict)
+    initial_object_yaws: dict = field(default_factory=dict)  # radians about world z, from each body's quaternion
     cameras: dict = field(default_factory=dict)  # camera models, to project positions onto frames
     key_frames: list[dict] = field(default_factory=list)
     renders: int = 0

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 import pytest
 from llm_server import MessagesServer
 
+import evo_aor  # noqa: F401  (chooses MuJoCo's GL backend before a test module imports mujoco)
+
 if TYPE_CHECKING:
     from evo_aor.engine import Summary
 

@@ -180,7 +180,7 @@ def test_policy_process_environment_holds_no_secrets(monkeypatch):
     try:
         # Once the program has started the process has long been exec'd (before exec, /proc shows
         # the environment it forked with).
-        policy.start(fixture_program("blind").source, 0, CAMERA, 0.05)
+        policy.start(fixture_program("blind").source, 0, CAMERA, 0.05, 7)
         with open(f"/proc/{policy.pid}/environ", "rb") as handle:
             environ = handle.read().decode()
     finally:
@@ -205,7 +205,7 @@ def test_episode_workers_hold_no_secrets(monkeypatch):
 def test_a_native_crash_is_reported_with_its_signal():
     policy = PolicyProcess()
     try:
-        policy.start(fixture_program("blind").source, 0, CAMERA, 0.05)
+        policy.start(fixture_program("blind").source, 0, CAMERA, 0.05, 7)
         os.kill(policy.pid, 11)  # what a segfault in native code looks like from outside
         with pytest.raises(PolicyFailure) as failure:
             policy.step(0, {"eef_pos": [0, 0, 1], "eef_quat": [0, 0, 0, 1], "gripper_qpos": [0, 0]}, lambda: None)

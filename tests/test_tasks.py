@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 from evo_aor.episode import simulation_for
 from evo_aor.tasks import TASKS, UnknownTaskError, get_task
 
+PAPER_TASKS = ("lift", "pick_place_can", "stack")  # solid objects whose centres the camera faces
+VISUAL_GEOM_GROUPS = np.array([0, 1, 1, 0, 0, 0], np.uint8)  # what robosuite draws (collision geoms are group 0)
+
 
 @pytest.fixture(scope="module", params=sorted(TASKS))
 def sim(request):
+    return simulation_for(get_task(request.param))
+
+
+@pytest.fixture(scope="module", params=PAPER_TASKS)
+def paper_sim(request):
     return simulation_for(get_task(request.param))
 
 
@@ -21,14 +30,31 @@ def test_same_seed_gives_the_same_state_whatever_ran_before(sim):
     for seed in (3, 4):
         sim.reset(seed)
         for _ in range(20):
-            sim.step(rng.uniform(-1, 1, 7))
+            sim.step(rng.uniform(-1, 1, sim.task.action_size))
     sim.reset(11)
     assert np.array_equal(sim.state_vector(), first)
     sim.reset(12)
     assert not np.array_equal(sim.state_vector(), first)
 
 
-def test_object_centre_back_projects_within_half_a_centimetre(sim):
+def test_rendered_depth_back_projects_onto_the_surface_a_mujoco_ray_hits(sim):
+    sim.reset(3)
+    camera = sim.camera()
+    _, depth = sim.render()
+    rows, cols = (grid.ravel() for grid in np.meshgrid(np.arange(8, 256, 16), np.arange(8, 256, 16), indexing="ij"))
+    points = camera.backproject(rows, cols, depth[rows, cols])
+    origin = camera.T_cam_to_world[:3, 3]
+    model, data = sim.env.sim.model._model, sim.env.sim.data._data
+    errors = []
+    for point in points:
+        ray = (point - origin) / np.linalg.norm(point - origin)
+        hit = mujoco.mj_ray(model, data, origin, ray, VISUAL_GEOM_GROUPS, 1, -1, np.zeros(1, np.int32))
+        errors.append(abs(np.linalg.norm(point - origin) - hit))
+    assert np.median(errors) < 0.005  # edges and see-through geoms disagree; the surface does not
+
+
+def test_object_centre_back_projects_within_half_a_centimetre(paper_sim):
+    sim = paper_sim
     sim.reset(5)
     camera = sim.camera()
     _, depth = sim.render()

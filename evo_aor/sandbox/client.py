@@ -85,19 +85,23 @@ class PolicyProcess:
         os.close(to_child_r)
         os.close(from_child_w)
         self.jail_report: dict[str, str] = {}
+        self.action_size: int | None = None  # the task's, set by start
         self.printed = ""
         self._closed = False
 
     # -- episode -----------------------------------------------------------------------------
 
-    def start(self, source: str, seed: int, camera: dict, dt: float) -> str:
-        """Load the program and run its resets; returns the initial phase. Raises PolicyFailure."""
+    def start(self, source: str, seed: int, camera: dict, dt: float, action_size: int) -> str:
+        """Load the program and run its resets; returns the initial phase. Raises PolicyFailure.
+        Every action the program returns must have `action_size` numbers (the task's)."""
         deadline = time.monotonic() + self.limits.load_limit_s
         hello = self._receive(deadline, "starting the policy process")
         if hello["type"] != "hello":
             raise self._violation(f"expected hello, got {hello['type']!r}")
         self.jail_report = hello.get("jail", {})
-        self._send({"type": "init", "source": source, "seed": seed, "camera": camera, "dt": dt})
+        self.action_size = action_size
+        init = {"type": "init", "source": source, "seed": seed, "camera": camera, "dt": dt, "action_size": action_size}
+        self._send(init)
         reply = self._receive(deadline, "loading the program (module body, __init__ and reset)")
         if reply["type"] == "failed":
             raise PolicyFailure("rejected", f"program failed to start: {reply.get('reason', '?')}")
@@ -177,7 +181,9 @@ class PolicyProcess:
         error = reply.get("error")
         parsed = None
         if error is None:
-            if not (isinstance(action, list) and len(action) == 7 and all(_is_number(a) for a in action)):
+            if not (
+                isinstance(action, list) and len(action) == self.action_size and all(_is_number(a) for a in action)
+            ):
                 error = "policy returned a malformed action"
             else:
                 parsed = np.asarray(action, dtype=float)

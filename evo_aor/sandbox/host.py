@@ -63,6 +63,7 @@ class _Episode:
         self.sink = PrintSink()
         self.camera = Camera.from_dict(init["camera"])
         self.dt = float(init["dt"])
+        self.action_size = int(init["action_size"])
         self.frame_wait = 0.0
 
     def start(self) -> bool:
@@ -113,7 +114,7 @@ class _Episode:
         try:
             features = self.vision(obs)
             raw_action = self.controller.get_action(features)
-            reply["action"] = _as_action(raw_action)
+            reply["action"] = _as_action(raw_action, self.action_size)
         except BaseException as error:
             reply["error"] = _one_line(error)
             reply["traceback"] = _traceback()
@@ -131,12 +132,12 @@ def _phase_of(controller) -> str:
     return str(getattr(controller, "phase", "?"))[:MAX_PHASE_CHARS]
 
 
-def _as_action(raw) -> list[float]:
+def _as_action(raw, size: int) -> list[float]:
     if raw is None:
         raise TypeError("get_action returned None")
     action = np.asarray(raw, dtype=np.float64).reshape(-1)
-    if action.shape != (7,):
-        raise ValueError(f"action has {action.size} numbers, expected 7")
+    if action.shape != (size,):
+        raise ValueError(f"action has {action.size} numbers, expected {size}")
     return action.tolist()
 
 

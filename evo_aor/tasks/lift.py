@@ -1,4 +1,7 @@
-"""Lift: pick the red cube up off the table (success: cube centre 4 cm above the table top)."""
+"""Lift: pick the red cube up off the table (success: cube centre 4 cm above the table top).
+
+Horizon 500: robosuite's v1.0 benchmark (robosuite-benchmark, every task at 500 steps, 20 Hz).
+"""
 
 from __future__ import annotations
 
@@ -11,8 +14,9 @@ class Lift(Task):
     name = "lift"
     robosuite_env = "Lift"
     default_horizon = 500
+    horizon_source = "robosuite v1.0 benchmark"
     objects = ("cube",)
-    grasp_object = "cube"
+    grasp_objects = ("cube",)
     release_required = False
     prompt_notes = (
         "The cube is red (half-size 2.0-2.2 cm) on a white table whose top is at z = 0.80 m; it starts within "
@@ -20,8 +24,8 @@ class Lift(Task):
     )
     success_text = "the red cube's centre is more than 4 cm above the table top (z > 0.84 m)"
 
-    def object_positions(self, env) -> dict[str, np.ndarray]:
-        return {"cube": env.sim.data.body_xpos[env.cube_body_id]}
+    def object_bodies(self, env) -> dict[str, int]:
+        return {"cube": env.cube_body_id}
 
     def object_contact_geoms(self, env) -> dict[str, list[str]]:
         return {"cube": list(env.cube.contact_geoms)}

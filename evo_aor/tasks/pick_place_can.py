@@ -2,6 +2,7 @@
 
 Success (robosuite's): can inside x in (0.100, 0.295), y in (0.280, 0.525), z in (0.8, 0.9) and the
 gripper more than about 4 cm from it. The can renders red in agentview; the bin has a red marker.
+Horizon 1000: robosuite's default for the env.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ class PickPlaceCan(Task):
     name = "pick_place_can"
     robosuite_env = "PickPlace"
     default_horizon = 1000
+    horizon_source = "robosuite's default"
     objects = ("can",)
-    grasp_object = "can"
+    grasp_objects = ("can",)
     success_text = (
         "the can stands inside its bin quadrant (x 0.10-0.295 m, y 0.28-0.525 m) and the gripper has let go of it"
     )
@@ -31,8 +33,8 @@ class PickPlaceCan(Task):
     )
     env_kwargs: ClassVar[dict] = {"single_object_mode": 2, "object_type": "can"}
 
-    def object_positions(self, env) -> dict[str, np.ndarray]:
-        return {"can": env.sim.data.body_xpos[env.obj_body_id["Can"]]}
+    def object_bodies(self, env) -> dict[str, int]:
+        return {"can": env.obj_body_id["Can"]}
 
     def object_contact_geoms(self, env) -> dict[str, list[str]]:
         can = next(obj for obj in env.objects if obj.name == "Can")
