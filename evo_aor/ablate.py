@@ -34,7 +34,7 @@ from evo_aor.program import Program
 from evo_aor.rundir import DATABASE_FILE
 from evo_aor.search import add_config_flags, config_from_args
 from evo_aor.search import run as run_search
-from evo_aor.tasks import get_task
+from evo_aor.tasks import TASKS, get_task
 
 ARMS = {"single": True, "islands": False}  # arm -> single_lineage
 DEFAULT_TARGET = 0.8
@@ -140,7 +140,7 @@ def _parse_arms(text: str) -> list[str]:
 
 def _parser() -> ArgumentParser:
     parser = ArgumentParser(prog="python -m evo_aor.ablate", description=__doc__.splitlines()[0])
-    parser.add_argument("task", help="lift, pick_place_can or stack")
+    parser.add_argument("task", help=", ".join(TASKS))
     parser.add_argument("--arms", default="single,islands", help="comma-separated: single, islands")
     parser.add_argument("--repeats", type=int, default=3, help="runs per arm (default 3)")
     parser.add_argument("--target", type=float, default=DEFAULT_TARGET, help="success rate to reach (default 0.8)")

@@ -26,7 +26,7 @@ from evo_aor.paths import existing_path
 from evo_aor.program import Program
 from evo_aor.results import episode_config, load
 from evo_aor.rundir import program_file
-from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, get_task
+from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
 from evo_aor.tasks.base import CONTROL_FREQ
 
 FORMATS = (".mp4", ".gif")
@@ -189,7 +189,7 @@ def _parse_int(text: str, what: str, minimum: int) -> int:
 def _parser() -> ArgumentParser:
     parser = ArgumentParser(prog="python -m evo_aor.replay", description=__doc__.splitlines()[0])
     parser.add_argument("program", help="PROGRAM.py, or RUN_DIR:PROGRAM_ID")
-    parser.add_argument("--task", help="lift, pick_place_can or stack (default: the run's)")
+    parser.add_argument("--task", help=f"{', '.join(TASKS)} (default: the run's)")
     parser.add_argument("--seed", default="0", help="the episode's seed (default 0)")
     parser.add_argument("--video", required=True, help="output file, .mp4 or .gif")
     parser.add_argument("--horizon", help="control steps (default: the run's, else the task's)")
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError(f"{target.label} is from a {target.task} run, not {args.task}")
     task = args.task or target.task
     if task is None:
-        raise UsageError("give --task (lift, pick_place_can or stack) for a program file")
+        raise UsageError(f"give --task ({', '.join(TASKS)}) for a program file")
     outcome, frames = record(target, task, seed, video, horizon, fps)
     result = f"success after {outcome.steps} steps" if outcome.success else f"failed: {outcome.failure}"
     print(f"wrote {video}: {frames} frames at {fps} fps; seed {seed} {result}")

@@ -23,7 +23,7 @@ from evo_aor.mutators.base import Mutator
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
 from evo_aor.rundir import RunDirectory, create_run, open_run
-from evo_aor.tasks import get_task
+from evo_aor.tasks import TASKS, get_task
 from evo_aor.workers import Backend, EpisodePool
 
 
@@ -64,7 +64,7 @@ def make_mutator(run_dir: RunDirectory) -> Mutator:
 def _parser() -> argparse.ArgumentParser:
     """Every SearchConfig field is a flag (--budget, --cascade-seeds, --single-lineage, ...)."""
     parser = argparse.ArgumentParser(prog="python -m evo_aor.search", description=__doc__.splitlines()[0])
-    parser.add_argument("task", nargs="?", help="lift, pick_place_can or stack (taken from the run on --resume)")
+    parser.add_argument("task", nargs="?", help=f"{', '.join(TASKS)} (taken from the run on --resume)")
     add_config_flags(parser)
     parser.add_argument("--config", help="a TOML file of settings (keys as in SearchConfig)")
     parser.add_argument("--out", help="run directory (default results/<run-id>)")
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         config = replace(resumed.config, **where)
     else:
         if not args.task:
-            raise UsageError("give a task (lift, pick_place_can or stack) or --resume RUN_DIR")
+            raise UsageError(f"give a task ({', '.join(TASKS)}) or --resume RUN_DIR")
         config = config_from_args(args)
     summary = run(config, out=args.out, resume=args.resume, quiet=args.quiet)
     print(f"best program: {summary.best_path}")

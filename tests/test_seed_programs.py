@@ -19,6 +19,10 @@ SEED = 0
 HORIZON = 80
 POLICY_FAILURES = ("rejected", "crash", "timeout", "protocol")
 
+# Tasks that have no founders yet (their islands/<task>/ folders come with their naive first
+# attempts); a task leaves this set when its folder appears.
+FOUNDERS_PENDING = {"door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang"}
+
 SEED_PROGRAMS = sorted(
     path
     for task in TASKS
@@ -30,7 +34,8 @@ SEED_PROGRAMS = sorted(
 
 def test_every_task_has_a_seed_program() -> None:
     found = {path.parent.name for path in SEED_PROGRAMS}
-    assert found == set(TASKS), f"tasks without seed programs: {sorted(set(TASKS) - found)}"
+    expected = set(TASKS) - FOUNDERS_PENDING
+    assert found == expected, f"tasks without seed programs: {sorted(expected - found)}; with: {sorted(found)}"
     assert sum(path.parent.name == "stack" for path in SEED_PROGRAMS) >= 3
 
 

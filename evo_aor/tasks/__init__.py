@@ -3,11 +3,20 @@
 from __future__ import annotations
 
 from evo_aor.tasks.base import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task
+from evo_aor.tasks.door import Door
 from evo_aor.tasks.lift import Lift
+from evo_aor.tasks.nut_round import NutRound
+from evo_aor.tasks.nut_square import NutSquare
+from evo_aor.tasks.pick_place import PickPlace
 from evo_aor.tasks.pick_place_can import PickPlaceCan
 from evo_aor.tasks.stack import Stack
+from evo_aor.tasks.tool_hang import ToolHang
+from evo_aor.tasks.wipe import Wipe
 
-TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (Lift, PickPlaceCan, Stack)}
+# The paper's three tasks, then the rest of robosuite's single-arm manipulation suite.
+TASKS: dict[str, type[Task]] = {
+    cls.name: cls for cls in (Lift, PickPlaceCan, Stack, Door, NutSquare, NutRound, PickPlace, Wipe, ToolHang)
+}
 
 
 class UnknownTaskError(ValueError):
@@ -15,7 +24,7 @@ class UnknownTaskError(ValueError):
 
 
 def get_task(name: str) -> Task:
-    """The task called `name` (lift, pick_place_can, stack)."""
+    """The task called `name` (one of TASKS: lift, stack, door, nut_square, ...)."""
     key = name.strip().lower().replace("-", "_")
     if key not in TASKS:
         raise UnknownTaskError(f"unknown task {name!r} (known: {', '.join(sorted(TASKS))})")
