@@ -1,6 +1,6 @@
 """A policy program: one Python file holding a vision pipeline, a feature dict and a controller.
 
-PROGRAM FORMAT (quoted by the prompts; keep it true)
+PROGRAM FORMAT (quoted by the prompts, $action and $gripper filled in from ACTIONS; keep it true)
 
     STRATEGY = "top-down place, release 1 cm above cubeB"      # one sentence naming the approach
     PARAMS = {                                                 # name: (value, low, high)
@@ -17,14 +17,15 @@ PROGRAM FORMAT (quoted by the prompts; keep it true)
     class Controller:
         phase = "reach"                        # a string; "done" ends the episode
         def reset(self): ...
-        def get_action(self, features) -> list:  # 7 numbers: dx dy dz (x0.05 m), rotation (x0.5 rad), gripper
+        def get_action(self, features) -> list:  # $action
             ...
 
 - The Vision returns a dict with `<object>_pos` (world metres) and `<object>_detected` for the task's
-  objects (lift: cube; pick_place_can: can; stack: cubeA, cubeB) plus anything else the controller needs.
+  objects (named with the task) plus anything else the controller needs.
 - The Controller turns features into an action: OSC_POSE deltas in the world frame, each in [-1, 1]
-  (1.0 moves about 1.2 cm per step at 20 Hz), gripper +1 closes and -1 opens. Out-of-range values are
-  clamped, NaN/inf become 0, an exception in a step gives a zero-motion action.
+  (1.0 moves about 1.2 cm per step at 20 Hz). Out-of-range values are clamped, NaN/inf become 0,
+  an exception in a step gives a zero-motion action; an action of another length is an exception.
+  $gripper
 - `obs` holds eef_pos, eef_quat (x, y, z, w), gripper_qpos, step, dt and camera; never ground truth.
 - Imports: numpy, math, cv2, collections, dataclasses, typing, functools, itertools and evo_aor.vision.
   No files, network, processes, environment or introspection (dunder attributes, getattr, eval...).
@@ -44,6 +45,18 @@ from pathlib import Path
 from evo_aor.sandbox.validate import ValidationError, validate_source
 
 ParamSpec = tuple[float, float, float]
+
+# What the format says about actions, for a task with a gripper (True) and one without (False).
+ACTIONS: dict[bool, dict[str, str]] = {
+    True: {
+        "action": "7 numbers: dx dy dz (x0.05 m), rotation (x0.5 rad), gripper",
+        "gripper": "The gripper: +1 closes, -1 opens.",
+    },
+    False: {
+        "action": "6 numbers: dx dy dz (x0.05 m), rotation (x0.5 rad); this task has no gripper",
+        "gripper": "No gripper number: a tool is fixed to the arm.",
+    },
+}
 
 
 @dataclass(frozen=True)

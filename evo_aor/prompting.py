@@ -40,11 +40,14 @@ class Prompts:
         return self.render(
             "system",
             task_title=task.name,
+            hand=task.hand,
             success_text=task.success_text,
             horizon=horizon,
             objects=", ".join(task.objects),
             task_notes=task.prompt_notes,
-            program_format=program_format(),
+            program_format=program_format(task),
+            action_size=task.action_size,
+            action_text=action_text(task),
             vision_helpers=vision_helpers(),
         )
 
@@ -66,8 +69,23 @@ def vision_helpers() -> str:
     return "\n".join(lines)
 
 
-def program_format() -> str:
-    """The PROGRAM FORMAT section of evo_aor/program.py's docstring, the format's single source."""
+def program_format(task: Task) -> str:
+    """The PROGRAM FORMAT section of evo_aor/program.py's docstring, the format's single source, with
+    the task's action (with or without a gripper) filled in."""
     doc = program_module.__doc__ or ""
     start = doc.index("PROGRAM FORMAT")
-    return doc[start:].split("\n", 1)[1].strip("\n")
+    section = doc[start:].split("\n", 1)[1].strip("\n")
+    return string.Template(section).substitute(program_module.ACTIONS[task.has_gripper])
+
+
+def action_text(task: Task) -> str:
+    """What follows the rotation in the system prompt's description of an action."""
+    if task.has_gripper:
+        return (
+            ", then the gripper (+1 closes, -1 opens; closing takes about 10-15 steps). NaN or inf become 0; an "
+            "exception in a step gives a zero-motion step with the gripper held"
+        )
+    return (
+        ". There is no gripper number: a tool is fixed to the arm. NaN or inf become 0; an exception in a step "
+        "gives a zero-motion step"
+    )

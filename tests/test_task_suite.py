@@ -1,0 +1,141 @@
+"""robosuite's single-arm suite beyond the paper's three tasks: each runs a real episode, resets bit for
+bit in any worker, reports progress in [0, 1], has a side view aimed at its action, and a system prompt
+with its own action."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+
+import numpy as np
+import pytest
+from joblib import Parallel, delayed
+from support import PROGRAMS, fixture_program
+
+from evo_aor.cli import run_cli
+from evo_aor.episode import EpisodeConfig, run_episode, simulation_for
+from evo_aor.outcome import EpisodeOutcome
+from evo_aor.prompting import Prompts
+from evo_aor.results import load
+from evo_aor.search import main as search_main
+from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
+
+NEW_TASKS = ("door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang")
+SWEEP = fixture_program("sweep")  # circles the hand at its start height, 7 or 6 numbers as the task needs
+
+
+def _state_after_reset(task: str, seed: int, warmup_seed: int | None) -> np.ndarray:
+    """The state after resetting to `seed`, after random steps from another seed if asked."""
+    sim = simulation_for(get_task(task))
+    if warmup_seed is not None:
+        sim.reset(warmup_seed)
+        rng = np.random.default_rng(warmup_seed)
+        for _ in range(10):
+            sim.step(rng.uniform(-1, 1, sim.task.action_size))
+    sim.reset(seed)
+    return sim.state_vector()
+
+
+def _states_in_a_worker(seed: int, warmup_seed: int | None) -> tuple[int, dict[str, np.ndarray]]:
+    # One call builds every env: loky restarts a worker whose memory grows much after its first call.
+    return os.getpid(), {task: _state_after_reset(task, seed, warmup_seed) for task in NEW_TASKS}
+
+
+def test_a_seeded_reset_is_bit_identical_in_two_joblib_workers_whatever_ran_before():
+    jobs = [delayed(_states_in_a_worker)(7, warmup) for warmup in (3, None)]
+    (first_pid, after_warmup), (second_pid, fresh) = Parallel(n_jobs=2, backend="loky", batch_size=1)(jobs)
+    assert first_pid != second_pid
+    for task in NEW_TASKS:
+        here = _state_after_reset(task, 7, None)
+        assert np.array_equal(after_warmup[task], here) and np.array_equal(fresh[task], here), task
+        assert not np.array_equal(_state_after_reset(task, 8, None), here), task  # the seed matters
+
+
+@pytest.mark.parametrize("task", NEW_TASKS)
+def test_reset_is_no_success_and_staged_progress_stays_in_the_unit_interval(task):
+    sim = simulation_for(get_task(task))
+    rng = np.random.default_rng(0)
+    for seed in (0, 1):
+        sim.reset(seed)
+        state = sim.truth()
+        assert not state.success and state.termination is None
+        assert 0.0 <= state.staged_reward < 0.1  # nothing done yet
+        for _ in range(12):
+            sim.step(rng.uniform(-1, 1, sim.task.action_size))
+            assert 0.0 <= sim.truth().staged_reward <= 1.0
+
+
+@pytest.mark.parametrize("task", NEW_TASKS)
+def test_the_side_view_renders_the_scene_with_the_tasks_objects_in_it(task):
+    sim = simulation_for(get_task(task))
+    sim.reset(0)
+    side, depth = sim.render(SIDE_CAMERA)
+    agent, _ = sim.render(AGENT_CAMERA)
+    assert side.std() > 20 and not np.array_equal(side, agent)  # a scene, not a blank or the policy's view
+    camera = sim.camera(SIDE_CAMERA)
+    for name, position in sim.truth().object_positions.items():
+        rows, cols, z = camera.project(position)
+        assert z[0] > 0 and 0 <= rows[0] < 256 and 0 <= cols[0] < 256, name
+    assert np.isfinite(depth).all()
+
+
+@pytest.mark.parametrize("task", NEW_TASKS)
+def test_a_short_real_episode_of_each_task(task):
+    spec = get_task(task)
+    outcome = run_episode(SWEEP, task, 2, EpisodeConfig(horizon=6))
+    assert outcome.steps == 6 and not outcome.success and outcome.exceptions == 0
+    assert outcome.trace[0]["action"].__len__() == spec.action_size
+    assert set(outcome.initial_object_positions) == set(spec.objects)
+    assert set(outcome.initial_object_yaws) == set(spec.object_bodies(simulation_for(spec).env))
+    assert all(-math.pi <= yaw <= math.pi for yaw in outcome.initial_object_yaws.values())
+    diagnostics = outcome.diagnostics
+    assert set(diagnostics["watched_displacement_m"]) == set(spec.watched_objects)
+    assert set(diagnostics["grasp_steps_by_object"]) == set(spec.grasp_objects)
+    assert outcome.failure_mode == "never_reached"  # the hand circles 20-30 cm from everything
+    assert 0.1 < outcome.min_eef_target_dist < 0.5
+    restored = EpisodeOutcome.from_dict(json.loads(outcome.to_json()))
+    assert restored.initial_object_yaws == outcome.initial_object_yaws
+
+
+def test_a_seven_number_action_on_wipe_is_an_exception_that_names_both_sizes():
+    outcome = run_episode(fixture_program("blind"), "wipe", 0, EpisodeConfig(horizon=3))
+    assert outcome.steps == 3 and outcome.exceptions == 3
+    assert outcome.first_exception == "ValueError: action has 7 numbers, expected 6"
+    assert all(entry["action"] == [0.0] * 6 for entry in outcome.trace)  # the safe stop has 6 numbers too
+
+
+def test_wipe_ends_early_when_an_arm_joint_reaches_its_limit():
+    spin = SWEEP.source.replace(
+        "motion = [-speed * math.sin(angle), speed * math.cos(angle), 0.0, 0.0, 0.0, 0.0]",
+        "motion = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]",
+    )
+    outcome = run_episode(spin, "wipe", 0, EpisodeConfig(horizon=120))
+    assert outcome.failure_mode == "joint_limit"
+    assert outcome.steps < 120 and "joint reached its limit" in outcome.failure
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
+    spec = get_task(task)
+    text = Prompts().system(spec, spec.default_horizon)
+    assert spec.success_text in text and spec.prompt_notes in text and f"({spec.default_horizon} steps)" in text
+    assert "$action" not in text and "$gripper" not in text and spec.hand in text
+    assert f"`get_action` returns {spec.action_size} numbers" in text
+    assert f"# {spec.action_size} numbers: dx dy dz" in text
+    assert ("+1 closes" in text) == spec.has_gripper
+    assert ("No gripper number" in text) == (not spec.has_gripper)
+
+
+def test_a_search_runs_on_a_task_without_a_gripper(tmp_path):
+    islands = tmp_path / "islands" / "wipe"
+    islands.mkdir(parents=True)
+    shutil.copy(PROGRAMS / "sweep.py", islands / "sweep.py")
+    out = tmp_path / "run"
+    argv = ["wipe", "--islands", "1", "--mutator", "tune", "--budget", "1", "--search-seeds", "2"]
+    argv += ["--cascade-seeds", "1", "--selection-seeds", "1", "--held-out-seeds", "1", "--horizon", "4"]
+    argv += ["--islands-dir", str(tmp_path / "islands"), "--out", str(out), "--quiet"]
+    assert run_cli(search_main, argv) == 0
+    episodes = load(out).evaluations
+    assert len(episodes) >= 3 and (episodes["steps"] == 4).all() and not episodes["success"].any()
