@@ -12,7 +12,8 @@ from typing import ClassVar
 import numpy as np
 
 from evo_aor.rendering import FreeView
-from evo_aor.tasks.base import SIDE_CAMERA, Task
+from evo_aor.tasks.base import Task
+from evo_aor.tasks.pick_place import BINS_VIEW
 
 
 class PickPlaceCan(Task):
@@ -26,10 +27,10 @@ class PickPlaceCan(Task):
         "the can stands inside its bin quadrant (x 0.10-0.295 m, y 0.28-0.525 m) and the gripper has let go of it"
     )
     prompt_notes = (
-        "The can renders RED in agentview (not silver); the bins also carry a small red marker, so use the largest "
-        "red blob on the table side, not all red pixels. The can starts at x 0.0-0.2, y -0.4 to -0.1 on the left "
-        "table (top about z 0.82); its target quadrant is the bin region x 0.10-0.295, y 0.28-0.525, and the "
-        "gripper must end more than about 4.2 cm from the can. The UR5e base is at (-0.5, -0.1, 0.912)."
+        "The can renders RED in agentview (not silver); the bins also carry a small red marker. The can starts at "
+        "x 0.0-0.2, y -0.4 to -0.1 on the left table (top about z 0.82); its target quadrant is the bin region "
+        "x 0.10-0.295, y 0.28-0.525, and the gripper must end more than about 4.2 cm from the can. The UR5e base is "
+        "at (-0.5, -0.1, 0.912)."
     )
     env_kwargs: ClassVar[dict] = {"single_object_mode": 2, "object_type": "can"}
 
@@ -41,8 +42,7 @@ class PickPlaceCan(Task):
         return {"can": list(can.contact_geoms)}
 
     def side_view(self, object_positions: dict[str, np.ndarray]) -> FreeView:
-        # The can travels from the table (y < 0) into the bin (y > 0.28): watch both from the front.
-        return FreeView(SIDE_CAMERA, (0.1, 0.05, 0.88), distance=1.3, azimuth=0.0, elevation=-25.0)
+        return BINS_VIEW
 
     def staged_reward(self, env) -> float:
         if self.success(env):

@@ -21,8 +21,7 @@ class Stack(Task):
     prompt_notes = (
         "cubeA is red (half-size 2.0 cm), cubeB is green (half-size 2.5 cm); the table top is at z = 0.80 m, so "
         "cubeB's top face is at 0.85 m and a stacked cubeA's centre at 0.87 m. Both start within 8 cm of (0, 0) "
-        "with random yaw. The known hard failure (the AOR paper's 91% plateau): the gripper fingers hit cubeB while "
-        "placing and push it, so the stack does not hold. The UR5e base is at (-0.56, 0, 0.912)."
+        "with random yaw. The UR5e base is at (-0.56, 0, 0.912)."
     )
 
     def object_bodies(self, env) -> dict[str, int]:
