@@ -22,7 +22,7 @@ from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.seeds import parse_seeds
 from evo_aor.stats import wilson_interval
-from evo_aor.tasks import get_task
+from evo_aor.tasks import TASKS, get_task
 from evo_aor.workers import Backend, EpisodeJob, frames_path, run_jobs
 
 POLICY_FAILURES = ("rejected", "crash", "timeout", "protocol")
@@ -138,7 +138,7 @@ def format_table(evaluation: Evaluation) -> str:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m evo_aor.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("program", help="policy program file (.py)")
-    parser.add_argument("--task", required=True, help="lift, pick_place_can or stack")
+    parser.add_argument("--task", required=True, help=", ".join(TASKS))
     parser.add_argument("--seeds", default="0:10", help="A:B (seeds A to B-1), A,B,C or N (default 0:10)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--horizon", type=int, default=None, help="control steps (default: the task's)")
@@ -159,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     seeds = parse_seeds(args.seeds)
     program = Program.from_file(args.program)
     config = EpisodeConfig(horizon=args.horizon, record_trace=False)
+    backend = Backend(workers=args.workers)
+    try:  # before the progress bar, so a rejection is the only line printed
+        smoke_test(program, task, seeds[0], config, backend)
+    except ProgramRejected as rejection:
+        raise UsageError(f"program rejected: {rejection}") from None
     with tqdm(total=len(seeds), desc=f"{program.name} on {task}", unit="episode", file=sys.stderr) as bar:
         successes: list[bool] = []
 
@@ -167,10 +172,16 @@ def main(argv: list[str] | None = None) -> int:
             bar.update(1)
             bar.set_postfix_str(f"{sum(successes)}/{len(successes)} ok")
 
-        try:
-            evaluation = evaluate(program, task, seeds, args.workers, config, args.frames, on_outcome=on_outcome)
-        except ProgramRejected as rejection:
-            raise UsageError(f"program rejected: {rejection}") from None
+        evaluation = evaluate(
+            program,
+            task,
+            seeds,
+            config=config,
+            frames_dir=args.frames,
+            backend=backend,
+            on_outcome=on_outcome,
+            smoke=False,
+        )
     print(format_table(evaluation))
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(evaluation.to_dict(), indent=1, default=str))

@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import pytest
-from support import ISLANDS, fixture_program
+from support import ISLANDS, PROGRAMS, fixture_program
 
 from evo_aor.cli import run_cli
 from evo_aor.episode import EpisodeConfig
@@ -42,6 +42,7 @@ def test_a_program_that_fails_its_smoke_step_is_rejected_before_any_episode():
         (["{p}", "--task", "lift", "--seeds", "a:b"], "bad seeds"),
         (["{p}", "--task", "lift", "--workers", "0"], "--workers must be at least 1"),
         (["{bad}", "--task", "lift"], "import of 'os' is not allowed"),
+        (["{p}", "--task", "wipe"], "program rejected: first step raised ValueError: action has 7 numbers, expected 6"),
     ],
 )
 def test_bad_input_gives_one_line_and_exit_code_2(args, message, tmp_path, capsys):
@@ -83,3 +84,13 @@ def test_cli_prints_a_table_and_writes_the_json(tmp_path):
     assert data["ci_low"] == 0.0 and 0.5 < data["ci_high"] < 0.6
     assert [e["seed"] for e in data["episodes"]] == [7100000, 7100001, 7100002]
     assert all(e["success"] is False and e["steps"] > 0 and "done" in e["failure"] for e in data["episodes"])
+
+
+@pytest.mark.parametrize("task", ["door", "wipe"])  # nothing to grasp; no gripper (6-number actions)
+def test_cli_scores_a_program_on_tasks_beyond_the_paper(task, tmp_path, capsys):
+    out = tmp_path / "result.json"
+    argv = [str(PROGRAMS / "sweep.py"), "--task", task, "--seeds", "0:2", "--workers", "2", "--horizon", "3"]
+    assert run_cli(main, [*argv, "--json", str(out)]) == 0
+    assert "success 0/2 = 0%" in capsys.readouterr().out
+    episodes = json.loads(out.read_text())["episodes"]
+    assert [e["steps"] for e in episodes] == [3, 3] and {e["failure_mode"] for e in episodes} == {"never_reached"}
