@@ -38,9 +38,10 @@ class Wipe(Task):
         "x 0.02 to 0.28, y -0.22 to 0.22; over 100 resets it spans a median 15 x 19 cm (x by y), at most 26 x 37 "
         "cm. A wiped disc is no longer drawn. `dirt_pos` is the centroid of the discs not yet wiped. The pad is a"
         " flat rectangle about 12 x 5 cm (its long side along world y at the start) whose face, pointing down, is"
-        " at the end effector's position (`obs.eef_pos`); it starts 20 cm above the table. There is no gripper: "
-        "`obs.gripper_qpos` is empty. robosuite ends the episode, as a failure, when the arm (any part but the "
-        "pad) touches the table or anything else, or when an arm joint reaches its limit. agentview (camera at "
+        " at the end effector's position (`obs.eef_pos`); it starts near (-0.07, -0.03, 1.10), 20 cm above the "
+        "table's near edge. There is no gripper: `obs.gripper_qpos` is empty. robosuite ends the episode, as a "
+        "failure, when the arm (any part but the pad) touches the table, anything else or itself, or when an arm "
+        "joint reaches its limit. agentview (camera at "
         "(0.50, 0, 1.35), looking down 45 degrees towards -x) sees the table and the dirt; image right is +y, "
         "image top is -x. The UR5e base is at (-0.41, 0, 0.912)."
     )
@@ -73,7 +74,10 @@ class Wipe(Task):
 
     def termination(self, env) -> tuple[str, str] | None:
         if env.check_contact(env.robots[0].robot_model):
-            return "arm_collision", "the arm (not the pad) touched something; robosuite ends a Wipe episode there"
+            return (
+                "arm_collision",
+                "the arm (not the pad) touched something or itself; robosuite ends a Wipe episode there",
+            )
         if env.robots[0].check_q_limits():
             return "joint_limit", "an arm joint reached its limit; robosuite ends a Wipe episode there"
         return None

@@ -1,6 +1,6 @@
-"""Runs the whole horizon on any task: circles the hand slowly at its start height, looks at the camera
-every few steps, and sends 7 numbers (gripper toggling) or 6 when the task has no gripper (its
-`gripper_qpos` is empty)."""
+"""Runs the whole horizon on any task: circles the hand slowly at its start height (away from the robot's
+base), looks at the camera every few steps, and sends 7 numbers (gripper toggling) or 6 when the task
+has no gripper (its `gripper_qpos` is empty)."""
 
 import math
 
@@ -25,7 +25,7 @@ class Controller:
 
     def get_action(self, features):
         step = features["step"]
-        angle = 2 * math.pi * step / P["period"]
+        angle = 2 * math.pi * step / P["period"] + math.pi  # the circle's centre is 5 cm further from the base
         speed = 2 * math.pi * P["radius"] / P["period"] / 0.012  # action units: about 1.2 cm per step at 1.0
         motion = [-speed * math.sin(angle), speed * math.cos(angle), 0.0, 0.0, 0.0, 0.0]
         if not features["gripper"]:
