@@ -134,6 +134,7 @@ class _EpisodeRunner:
         self.initial = self.sim.truth()
         self.outcome.initial_object_positions = _lists(self.initial.object_positions)
         self.outcome.initial_object_yaws = {name: round(yaw, 4) for name, yaw in self.initial.object_yaws.items()}
+        self.outcome.initial_state_digest = self.sim.state_digest()
         self.outcome.cameras = {name: self.sim.camera(name).to_dict() for name in (AGENT_CAMERA, SIDE_CAMERA)}
         self._diagnostics_start()
         policy = PolicyProcess(self.config.limits)

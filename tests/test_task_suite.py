@@ -6,12 +6,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 
 import numpy as np
 import pytest
-from joblib import Parallel, delayed
 from support import PROGRAMS, fixture_program
 
 from evo_aor.cli import run_cli
@@ -21,36 +19,37 @@ from evo_aor.prompting import Prompts
 from evo_aor.results import load
 from evo_aor.search import main as search_main
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
+from evo_aor.workers import Backend, EpisodeJob, run_jobs
 
 NEW_TASKS = ("door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang")
 SWEEP = fixture_program("sweep")  # circles the hand at its start height, 7 or 6 numbers as the task needs
 
 
-def _state_after_reset(task: str, seed: int, warmup_seed: int | None) -> np.ndarray:
-    """The state after resetting to `seed`, after random steps from another seed if asked."""
-    sim = simulation_for(get_task(task))
-    if warmup_seed is not None:
-        sim.reset(warmup_seed)
-        rng = np.random.default_rng(warmup_seed)
-        for _ in range(10):
-            sim.step(rng.uniform(-1, 1, sim.task.action_size))
-    sim.reset(seed)
-    return sim.state_vector()
+def assert_resets_are_bit_identical_in_two_workers(tasks: tuple[str, ...]) -> None:
+    # Each worker runs other episodes before its reset to seed 7. loky replaces a worker whose memory
+    # grew much after its first job (a new task's env does), so more than two processes may take part.
+    config = EpisodeConfig(horizon=3, record_trace=False)
+    jobs = [EpisodeJob(SWEEP.source, task, seed, config) for task in tasks for seed in (3, 7, 4, 7)]
+    outcomes = list(run_jobs(jobs, Backend(workers=2)))
+    assert len({o.worker_pid for o in outcomes if o.seed == 7}) >= 2
+    for task in tasks:
+        sim = simulation_for(get_task(task))
+        sim.reset(7)
+        here = sim.state_digest()
+        assert {o.initial_state_digest for o in outcomes if o.task == task and o.seed == 7} == {here}, task
+        sim.reset(8)
+        assert sim.state_digest() != here, task  # the seed matters
 
 
-def _states_in_a_worker(seed: int, warmup_seed: int | None) -> tuple[int, dict[str, np.ndarray]]:
-    # One call builds every env: loky restarts a worker whose memory grows much after its first call.
-    return os.getpid(), {task: _state_after_reset(task, seed, warmup_seed) for task in NEW_TASKS}
+def test_a_seeded_reset_is_bit_identical_in_joblib_workers_whatever_ran_before():
+    # The three tasks whose randomness is drawn outside robosuite's usual samplers: Door's pose goes
+    # into the model, Wipe's dirt path comes from the arena's generator, ToolHang rotates about y.
+    assert_resets_are_bit_identical_in_two_workers(("door", "wipe", "tool_hang"))
 
 
-def test_a_seeded_reset_is_bit_identical_in_two_joblib_workers_whatever_ran_before():
-    jobs = [delayed(_states_in_a_worker)(7, warmup) for warmup in (3, None)]
-    (first_pid, after_warmup), (second_pid, fresh) = Parallel(n_jobs=2, backend="loky", batch_size=1)(jobs)
-    assert first_pid != second_pid
-    for task in NEW_TASKS:
-        here = _state_after_reset(task, 7, None)
-        assert np.array_equal(after_warmup[task], here) and np.array_equal(fresh[task], here), task
-        assert not np.array_equal(_state_after_reset(task, 8, None), here), task  # the seed matters
+@pytest.mark.slow
+def test_the_other_new_tasks_reset_bit_identically_in_joblib_workers():
+    assert_resets_are_bit_identical_in_two_workers(("nut_square", "nut_round", "pick_place"))
 
 
 @pytest.mark.parametrize("task", NEW_TASKS)

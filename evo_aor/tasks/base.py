@@ -11,6 +11,7 @@ renderer), reset bit-identically from a seed, rendered lazily through `FrameRend
 
 from __future__ import annotations
 
+import hashlib
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -244,3 +245,7 @@ class Simulation:
         too, e.g. Door's door and Wipe's dirt markers), for determinism checks."""
         data = self.env.sim.data
         return np.concatenate([data.qpos, data.qvel, data.xpos.ravel(), data.xquat.ravel()]).copy()
+
+    def state_digest(self) -> str:
+        """A short hash of `state_vector`'s bytes: equal digests mean bit-identical states."""
+        return hashlib.sha256(self.state_vector().tobytes()).hexdigest()[:16]
