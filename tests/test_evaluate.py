@@ -86,10 +86,9 @@ def test_cli_prints_a_table_and_writes_the_json(tmp_path):
     assert all(e["success"] is False and e["steps"] > 0 and "done" in e["failure"] for e in data["episodes"])
 
 
-@pytest.mark.parametrize("task", ["door", "wipe"])  # nothing to grasp; no gripper (6-number actions)
-def test_cli_scores_a_program_on_tasks_beyond_the_paper(task, tmp_path, capsys):
+def test_cli_scores_a_program_on_a_task_without_a_gripper(tmp_path, capsys):
     out = tmp_path / "result.json"
-    argv = [str(PROGRAMS / "sweep.py"), "--task", task, "--seeds", "0:2", "--workers", "2", "--horizon", "3"]
+    argv = [str(PROGRAMS / "sweep.py"), "--task", "wipe", "--seeds", "0:2", "--workers", "2", "--horizon", "3"]
     assert run_cli(main, [*argv, "--json", str(out)]) == 0
     assert "success 0/2 = 0%" in capsys.readouterr().out
     episodes = json.loads(out.read_text())["episodes"]

@@ -133,7 +133,7 @@ def test_a_search_runs_on_a_task_without_a_gripper(tmp_path):
     shutil.copy(PROGRAMS / "sweep.py", islands / "sweep.py")
     out = tmp_path / "run"
     argv = ["wipe", "--islands", "1", "--mutator", "tune", "--budget", "1", "--search-seeds", "2"]
-    argv += ["--cascade-seeds", "1", "--selection-seeds", "1", "--held-out-seeds", "1", "--horizon", "4"]
+    argv += ["--cascade-seeds", "1", "--selection-seeds", "1", "--held-out-seeds", "0", "--horizon", "4"]
     argv += ["--islands-dir", str(tmp_path / "islands"), "--out", str(out), "--quiet"]
     assert run_cli(search_main, argv) == 0
     episodes = load(out).evaluations

@@ -36,11 +36,11 @@ class Door(Task):
         "long and 3 x 4 cm thick, at z = 1.075 m, held about 8 cm in front of the door's +y face by a round hub "
         "(5 cm across) near the door's x = -0.02 edge; the lever points from the hub towards -x. `handle_pos` is "
         "the lever's free end: x -0.16 to -0.12, y -0.26 to -0.24, z 1.075 over 200 resets (the door's position "
-        "varies by 2 cm and its yaw by 7 degrees). The handle turns about the hub's axis (horizontal, "
+        "varies by 2 cm and its yaw over 14 degrees). The handle turns about the hub's axis (horizontal, "
         "perpendicular to the door); the latch keeps the door shut until the handle is turned about 1.2 rad (70 "
         "degrees) from rest, either way. agentview (camera at (0.60, 0, 1.59), looking down about 40 degrees "
         "towards -x) faces the robot: image right is +y, so the door is at the image's left edge, mostly out of "
-        "view, the handle near rows 95-145, columns 0-55. The UR5e base is at (-0.56, 0, 0.912)."
+        "view, the handle within rows 93-149, columns 0-54 over 30 resets. The UR5e base is at (-0.56, 0, 0.912)."
     )
 
     def object_bodies(self, env) -> dict[str, int]:

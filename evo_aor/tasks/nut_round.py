@@ -30,7 +30,8 @@ class NutRound(NutAssembly):
         "(13 cm above it): the round peg (4 cm across, grey like the nut, RGB about (105, 111, 110)) at (0.23, "
         "-0.10), the nut's; and a brown square peg (3.2 cm square) at (0.23, 0.10). `peg_pos` is the round peg's "
         "centre, (0.23, -0.10, 0.85). agentview (camera at (0.50, 0, 1.35), looking down 45 degrees towards -x) "
-        "sees the table with the nut in the image's upper left (rows 65-110, columns 50-100) and the pegs near "
+        "sees the table with the nut in the image's upper left (within rows 61-111, columns 10-108 over 30 "
+        "resets) and the pegs near "
         "the bottom (the round peg left, the square peg right); image right is +y, image top is -x. The UR5e base"
         " is at (-0.56, 0, 0.912)."
     )

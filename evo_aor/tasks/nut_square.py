@@ -30,7 +30,8 @@ class NutSquare(NutAssembly):
         "cm above it): the square peg (3.2 cm square, brown like the nut, RGB about (94, 70, 36)) at (0.23, "
         "0.10), the nut's; and a grey round peg (4 cm across) at (0.23, -0.10). `peg_pos` is the square peg's "
         "centre, (0.23, 0.10, 0.85). agentview (camera at (0.50, 0, 1.35), looking down 45 degrees towards -x) "
-        "sees the table with the nut in the image's upper right (rows 60-105, columns 180-235) and the pegs near "
+        "sees the table with the nut in the image's upper right (within rows 63-109, columns 144-243 over 30 "
+        "resets) and the pegs near "
         "the bottom (the square peg right, the round peg left); image right is +y, image top is -x. The UR5e base"
         " is at (-0.56, 0, 0.912)."
     )
