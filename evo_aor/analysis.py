@@ -527,7 +527,11 @@ def _llm_rows(run: Run) -> list[tuple[str, str]]:
     backends = ", ".join(f"{n} {b}" if len(per_backend) > 1 else b for b, n in per_backend.items())
     rows = [("LLM calls", f"{len(calls)} ({backends})" if len(calls) else "0")]
     if reason:
-        return [*rows, ("tokens and cost", f"{'unknown' if len(calls) else 'none'}: {reason}")]
+        return [
+            *rows,
+            ("tokens and cost", f"{'unknown' if len(calls) else 'none'}: {reason}"),
+            *_prompt_size_rows(calls),
+        ]
     counted = calls[~calls["backend"].isin(list(UNCOUNTED_TOKENS))]
     tokens = {c: int(counted[f"{c}_tokens"].sum()) for c in ("input", "output", "cache_read", "cache_write")}
     cost = float(counted["cost_usd"].sum())
@@ -539,6 +543,23 @@ def _llm_rows(run: Run) -> list[tuple[str, str]]:
     ]
     if len(counted) < len(calls):
         rows.append(("calls without token counts", str(len(calls) - len(counted))))
+    return rows + _prompt_size_rows(calls)
+
+
+def _prompt_size_rows(calls: pd.DataFrame) -> list[tuple[str, str]]:
+    """Per request kind, the mean prompt size as estimated from its text and images (the estimate
+    exists for inbox runs too, which report no tokens)."""
+    if calls.empty or "text_tokens_estimate" not in calls or calls["text_tokens_estimate"].isna().all():
+        return []
+    rows = []
+    for kind, group in calls.groupby("kind"):
+        text, images = group["text_tokens_estimate"].mean(), group["image_tokens_estimate"].mean()
+        rows.append(
+            (
+                f"{kind} prompt size",
+                f"about {text + images:,.0f} tokens ({text:,.0f} text, {images:,.0f} images; estimated)",
+            )
+        )
     return rows
 
 

@@ -11,6 +11,9 @@ import tomli_w
 MUTATORS = ("tune", "llm")
 SELECTIONS = ("boltzmann", "rank")
 RESTART_MODES = ("reseed", "explore")
+EVIDENCE_PRESETS = ("paper", "standard", "full")  # evo_aor.evidence.PRESETS
+# Keys of earlier releases still read from config files: old key -> (new key, value mapping).
+LEGACY_KEYS = {"oracle_diagnostics": ("evidence", {True: "full", False: "standard"})}
 DEFAULT_MODEL = "claude-sonnet-5-5"  # the newest Sonnet the installed anthropic SDK lists
 
 
@@ -59,7 +62,7 @@ class SearchConfig:
     repair_rounds: int = 2
     llm_backoff_s: float = 2.0  # after failed LLM calls, wait 1x, 2x, 4x... this before the next proposal
     failure_episodes: int = 3  # failure episodes (with frames) shown to an LLM per proposal
-    oracle_diagnostics: bool = True  # annotate frames with true vs estimated positions
+    evidence: str = "full"  # what prompts show: paper | standard | full (evo_aor.evidence.PRESETS)
     islands_dir: str | None = None
     prompts_dir: str | None = None
 
@@ -99,6 +102,9 @@ def load_config_file(path: str | Path) -> dict:
         raise ConfigError(f"no such config file: {path}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as error:
         raise ConfigError(f"cannot read config {path}: {error}") from None
+    for old, (new, values) in LEGACY_KEYS.items():
+        if old in data and new not in data:
+            data[new] = values[data.pop(old)]
     known = {f.name for f in fields(SearchConfig)}
     unknown = sorted(set(data) - known)
     if unknown:
@@ -148,6 +154,8 @@ def _problems(config: SearchConfig):
         yield f"unknown mutator {config.mutator!r} (known: {', '.join(MUTATORS)})"
     if config.selection not in SELECTIONS:
         yield f"unknown selection {config.selection!r} (known: {', '.join(SELECTIONS)})"
+    if config.evidence not in EVIDENCE_PRESETS:
+        yield f"unknown evidence preset {config.evidence!r} (known: {', '.join(EVIDENCE_PRESETS)})"
     if config.restart_mode not in RESTART_MODES:
         yield f"unknown restart_mode {config.restart_mode!r} (known: {', '.join(RESTART_MODES)})"
     if config.backend not in ("loky", "dask", "inline"):

@@ -71,6 +71,8 @@ CREATE TABLE IF NOT EXISTS calls (
     latency_s REAL NOT NULL DEFAULT 0,
     error TEXT,
     confidence REAL,
+    text_tokens_estimate INTEGER,      -- the prompt's text and images as evo_aor.llm.types.PromptSize counts them
+    image_tokens_estimate INTEGER,
     created REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS events (
@@ -111,7 +113,15 @@ class RunDatabase:
         self._connection.execute("PRAGMA journal_mode=WAL")
         self._connection.execute("PRAGMA synchronous=NORMAL")
         self._connection.executescript(SCHEMA)
+        self._add_missing_columns()
         self._depth = 0
+
+    def _add_missing_columns(self) -> None:
+        """Columns added since a run was made (its database is otherwise read as it is)."""
+        have = {row[1] for row in self._connection.execute("PRAGMA table_info(calls)")}
+        for column in ("text_tokens_estimate", "image_tokens_estimate"):
+            if column not in have:
+                self._connection.execute(f"ALTER TABLE calls ADD COLUMN {column} INTEGER")
 
     def close(self) -> None:
         self._connection.close()
@@ -255,6 +265,21 @@ class RunDatabase:
             " COALESCE(SUM(cost_usd), 0) AS cost_usd FROM calls"
         ).fetchone()
         return dict(row)
+
+    def prompt_sizes(self) -> dict[str, dict[str, float]]:
+        """Per request kind: calls, mean estimated prompt tokens (text, images) and mean input tokens
+        the API reported (uncached, cache reads and writes together; 0 where a backend reports none)."""
+        rows = self._connection.execute(
+            "SELECT kind, COUNT(*) AS calls, AVG(text_tokens_estimate) AS text_tokens,"
+            " AVG(image_tokens_estimate) AS image_tokens,"
+            " AVG(input_tokens + cache_read_tokens + cache_write_tokens) AS reported_input_tokens"
+            " FROM calls GROUP BY kind ORDER BY kind"
+        ).fetchall()
+        sizes = {}
+        for row in rows:
+            values = dict(row)
+            sizes[values.pop("kind")] = values
+        return sizes
 
     def total_cost(self) -> float:
         return float(self._connection.execute("SELECT COALESCE(SUM(cost_usd), 0) FROM calls").fetchone()[0])

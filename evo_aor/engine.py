@@ -963,7 +963,7 @@ class Engine:
             founder_best=self._best_founder(),
             children=self._children(),
             failed=self.failed,
-            llm=self.db.call_totals() if self.mutator.calls_per_proposal else {},
+            llm=self.db.call_totals() | {"by_kind": self.db.prompt_sizes()} if self.mutator.calls_per_proposal else {},
         )
 
     def _children(self) -> int:

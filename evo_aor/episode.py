@@ -25,8 +25,10 @@ from evo_aor.program import Program
 from evo_aor.rundir import key_frame_file_name, seed_frames_dir
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, PolicyProcess
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
+from evo_aor.vision import gripper_yaw
 
 DONE_PHASE = "done"
+MAX_EVENT_FRAMES = 6
 
 
 @dataclass(frozen=True)
@@ -135,6 +137,7 @@ class _EpisodeRunner:
         self.outcome.initial_object_positions = _lists(self.initial.object_positions)
         self.outcome.initial_object_yaws = {name: round(yaw, 4) for name, yaw in self.initial.object_yaws.items()}
         self.outcome.initial_state_digest = self.sim.state_digest()
+        self.outcome.initial_gripper_yaw = round(gripper_yaw(proprio["eef_quat"]), 4)
         self.outcome.cameras = {name: self.sim.camera(name).to_dict() for name in (AGENT_CAMERA, SIDE_CAMERA)}
         self._diagnostics_start()
         policy = PolicyProcess(self.config.limits)
@@ -184,7 +187,7 @@ class _EpisodeRunner:
             truth_started = time.perf_counter()
             state = self.sim.truth()
             self._truth_s += time.perf_counter() - truth_started
-            self._diagnostics_update(step, state)
+            self._diagnostics_update(step, state, reply.phase)
             if self.on_step is not None:
                 self.on_step(StepView(step, reply.phase, reply.features, action, state.success, self._render_rgb))
             held = held + 1 if state.success else 0
@@ -268,6 +271,7 @@ class _EpisodeRunner:
                     "phase": reply.phase,
                     "action": [round(float(a), 5) for a in action],
                     "eef": [round(float(v), 5) for v in proprio["eef_pos"]],
+                    "gripper": round(float(proprio["gripper_qpos"][0]), 4) if self.task.has_gripper else None,
                     "features": reply.features,
                     "error": reply.error,
                 }
@@ -304,6 +308,15 @@ class _EpisodeRunner:
             }
         )
 
+    def _event_frame(self, step: int, phase: str, why: str, state: SimState) -> None:
+        """A key frame of the state after `step`, where the simulator saw something happen (a first
+        touch of an object that must not move, a grasp, a drop); a few per episode at most."""
+        if self.frames_dir is None or self._event_frames >= MAX_EVENT_FRAMES:
+            return
+        self._event_frames += 1
+        self._frame_cache = {}  # the frame of this step shows the state before it
+        self._key_frame(step + 1, phase, why, None, state)
+
     # -- diagnostics ---------------------------------------------------------------------------
 
     def _diagnostics_start(self) -> None:
@@ -320,21 +333,27 @@ class _EpisodeRunner:
         self._max_displacement = dict.fromkeys(task.watched_objects, 0.0)
         self._best_staged = initial.staged_reward
         self._min_dist = float("inf")
+        self._event_frames = 0
 
-    def _diagnostics_update(self, step: int, state: SimState) -> None:
+    def _diagnostics_update(self, step: int, state: SimState, phase: str) -> None:
         for name, touching in state.finger_contacts.items():
             if touching:
                 self._contact_steps[name] += 1
                 if self._first_contact[name] is None:
                     self._first_contact[name] = step
+                    if name in self.task.watched_objects:
+                        self._event_frame(step, phase, "touch", state)
         for name, grasped in state.grasped.items():
             self._grasp_steps_by_object[name] += grasped
         if state.holding:
             self._grasp_steps += 1
             if self._first_grasp is None:
                 self._first_grasp = step
+            if not self._was_holding:
+                self._event_frame(step, phase, "grasp", state)
         elif self._was_holding:
             self._grasp_losses += 1
+            self._event_frame(step, phase, "drop", state)
         self._was_holding = state.holding
         # Objects are placed about 1 cm above the table and drop at the start: heights are measured
         # from the lowest point seen so far (the resting height), displacement in x-y only.

@@ -109,6 +109,14 @@ def llm_text(totals: dict, children: int) -> str:
     return text
 
 
+def prompt_size_text(size: dict) -> str:
+    """One request kind's mean prompt size: estimated text and images, and what the API reported."""
+    text, images = size["text_tokens"] or 0, size["image_tokens"] or 0
+    text = f"{size['calls']} call(s), about {text:,.0f} text + {images:,.0f} image tokens (estimated)"
+    reported = size.get("reported_input_tokens") or 0
+    return text + (f" ({reported:,.0f} input tokens reported)" if reported else " (the backend reports no tokens)")
+
+
 def summary_lines(summary) -> list[str]:
     lines = [
         f"{summary.candidates} candidates, {summary.episodes} search/selection episodes, "
@@ -116,6 +124,8 @@ def summary_lines(summary) -> list[str]:
     ]
     if summary.llm:
         lines.append("LLM: " + llm_text(summary.llm, summary.children))
+        for kind, size in summary.llm.get("by_kind", {}).items():
+            lines.append(f"  {kind} prompts: {prompt_size_text(size)}")
     if summary.best_program is not None:
         held = summary.held_out.get(summary.best_program)
         held_text = held.text() if held else "not scored"

@@ -35,6 +35,7 @@ class EpisodeOutcome:
     diagnostics: dict = field(default_factory=dict)  # finger contacts, watched-object displacement, ...
     initial_object_positions: dict = field(default_factory=dict)
     initial_object_yaws: dict = field(default_factory=dict)  # radians about world z, from each body's quaternion
+    initial_gripper_yaw: float | None = None  # radians, evo_aor.vision.gripper_yaw of the first eef_quat
     initial_state_digest: str = ""  # hash of the state after reset: a seed gives the same one in any worker
     cameras: dict = field(default_factory=dict)  # camera models, to project positions onto frames
     key_frames: list[dict] = field(default_factory=list)

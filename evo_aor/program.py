@@ -23,7 +23,7 @@ PROGRAM FORMAT (quoted by the prompts, $action and $gripper filled in from ACTIO
 - The Vision returns a dict with `<object>_pos` (world metres) and `<object>_detected` for the task's
   objects (named with the task) plus anything else the controller needs.
 - The Controller turns features into an action: OSC_POSE deltas in the world frame, each in [-1, 1]
-  (1.0 moves about 1.2 cm per step at 20 Hz). Out-of-range values are clamped, NaN/inf become 0,
+  (their scale: the Actions section). Out-of-range values are clamped, NaN/inf become 0,
   an exception in a step gives a zero-motion action; an action of another length is an exception.
   $gripper
 - `obs` holds eef_pos, eef_quat (x, y, z, w), gripper_qpos, step, dt and camera; never ground truth.
@@ -49,11 +49,11 @@ ParamSpec = tuple[float, float, float]
 # What the format says about actions, for a task with a gripper (True) and one without (False).
 ACTIONS: dict[bool, dict[str, str]] = {
     True: {
-        "action": "7 numbers: dx dy dz (x0.05 m), rotation (x0.5 rad), gripper",
+        "action": "7 numbers: dx dy dz, rotation (axis-angle), gripper",
         "gripper": "The gripper: +1 closes, -1 opens.",
     },
     False: {
-        "action": "6 numbers: dx dy dz (x0.05 m), rotation (x0.5 rad); this task has no gripper",
+        "action": "6 numbers: dx dy dz, rotation (axis-angle); this task has no gripper",
         "gripper": "No gripper number: a tool is fixed to the arm.",
     },
 }

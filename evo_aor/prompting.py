@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import string
+from dataclasses import dataclass
 from pathlib import Path
 
 from evo_aor import program as program_module
@@ -33,20 +34,38 @@ class Prompts:
         except KeyError as missing:
             raise PromptError(f"template {name}.md needs ${missing.args[0]}") from None
 
-    def system(self, task: Task, horizon: int) -> str:
+    def system(self, task: Task, run: RunFacts) -> str:
         return self.render(
             "system",
             task_title=task.name,
             hand=task.hand,
             success_text=task.success_text,
-            horizon=horizon,
+            horizon=run.horizon,
+            success_hold_steps=run.success_hold_steps,
+            step_budget_ms=f"{run.step_budget_ms:g}",
+            step_hard_limit_s=f"{run.step_hard_limit_s:g}",
             objects=", ".join(task.objects),
             task_notes=task.prompt_notes,
             program_format=program_format(task),
             action_size=task.action_size,
             action_text=action_text(task),
+            robot_facts=run.robot_facts,
             vision_helpers=vision_helpers(),
+            how_to_answer=run.how_to_answer,
         )
+
+
+@dataclass(frozen=True)
+class RunFacts:
+    """What the system prompt says of the run rather than the task: its episode settings, the facts
+    measured from the robot's models (evo_aor.tasks.facts), and how an answer is given."""
+
+    horizon: int
+    success_hold_steps: int
+    step_budget_ms: float
+    step_hard_limit_s: float
+    robot_facts: str
+    how_to_answer: str
 
 
 def vision_helpers() -> str:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, get_args, get_type_hints
 
 from evo_aor.cli import UsageError, run_cli
-from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
+from evo_aor.config import LEGACY_KEYS, ConfigError, SearchConfig, load_config_file, make_config
 from evo_aor.live import LiveView
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
@@ -118,6 +118,9 @@ def add_config_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ("
         else:
             base = next((t for t in get_args(kind) if t is not type(None)), kind)
             parser.add_argument(flag, type=base, default=None, metavar=field.name.upper())
+    for old, (new, _) in LEGACY_KEYS.items():  # flags of earlier releases
+        flag = "--" + old.replace("_", "-")
+        parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=f"old form of --{new}")
 
 
 def config_from_args(args: argparse.Namespace) -> SearchConfig:
@@ -126,6 +129,9 @@ def config_from_args(args: argparse.Namespace) -> SearchConfig:
     for name, value in vars(args).items():
         if name in known and value is not None:
             settings[name] = value
+    for old, (new, values) in LEGACY_KEYS.items():
+        if getattr(args, old, None) is not None and new not in settings:
+            settings[new] = values[getattr(args, old)]
     if "mutator" not in settings:
         if has_secret("ANTHROPIC_API_KEY"):
             settings["mutator"] = "llm"

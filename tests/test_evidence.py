@@ -5,9 +5,12 @@ from __future__ import annotations
 import pytest
 
 from evo_aor.diagnostics import classify_failure
-from evo_aor.evidence import episode_summary, initial_state_hint, seed_table
+from evo_aor.evidence import PRESETS, episode_summary, seed_table
 from evo_aor.outcome import EpisodeOutcome
+from evo_aor.systematic import initial_state_hint
 from evo_aor.tasks import get_task
+
+FULL = PRESETS["full"]
 
 
 def outcome(task: str, seed: int = 0, reach: float = 0.2, contacts: dict | None = None, **diagnostics):
@@ -57,22 +60,25 @@ def test_the_paper_tasks_keep_their_categories_with_several_watched_objects():
 
 def test_the_seed_table_shows_each_objects_start_and_yaw_and_the_hint_can_name_a_yaw():
     outcomes = []
-    for seed in range(8):
+    for seed in range(24):
         record = outcome("nut_square", seed=seed)
         record.success = seed % 2 == 0
         record.failure_mode = None if record.success else "grasp_miss"
         record.initial_object_positions = {"nut": [-0.11, 0.12 + 0.01 * (seed % 3), 0.83], "peg": [0.23, 0.1, 0.85]}
         record.initial_object_yaws = {"nut": 1.0 if record.success else -1.0, "peg": 0.0}
         outcomes.append(record)
-    table = seed_table(outcomes)
+    table = seed_table(outcomes, FULL)
     assert "nut (-0.110, +0.120, +57)" in table  # 1 rad and "peg (+0.230, +0.100, +0)" in table
-    assert "nut yaw (rad) is at most -1.000" in initial_state_hint(outcomes)
+    assert "where nut's yaw relative to the gripper (deg) is at most -57.3" in initial_state_hint(outcomes)
+    paper = seed_table(outcomes, PRESETS["paper"])
+    assert "nut (" not in paper and "grasp_miss" not in paper and "best staged reward" in paper
 
 
 def test_an_episode_summary_names_each_watched_objects_displacement_also_from_older_records():
     current = outcome("tool_hang", contacts={"stand": 0, "frame": 5, "tool": 0}, watched_displacement_m={"stand": 0.03})
     current.diagnostics["grasp_steps_by_object"] = {"frame": 20, "tool": 0}
-    text = episode_summary(current)
+    text = episode_summary(current, FULL, 100.0)
     assert "stand was displaced by up to 3.0 cm" in text and "(frame 20, tool 0)" in text
     older = outcome("stack", watched_object="cubeB", watched_displacement_m=0.015)  # as recorded before
-    assert "cubeB was displaced by up to 1.5 cm" in episode_summary(older)
+    assert "cubeB was displaced by up to 1.5 cm" in episode_summary(older, FULL, 100.0)
+    assert "displaced" not in episode_summary(current, PRESETS["standard"], 100.0)

@@ -77,7 +77,7 @@ def test_requests_carry_images_the_tool_cache_markers_and_no_key(anthropic_run):
     text = body["messages"][0]["content"][0]["text"]
     for section in (
         "## Per seed",
-        "Failure modes:",
+        "Failures:",
         "## Failure episodes",
         "## Lineage memory",
         "## Every strategy tried on this run",
@@ -85,7 +85,7 @@ def test_requests_carry_images_the_tool_cache_markers_and_no_key(anthropic_run):
         "```python",
     ):
         assert section in text
-    assert "Green circles" in text  # oracle diagnostics are on by default
+    assert "Green circles mark where objects really are" in text  # the full evidence preset is the default
 
 
 def test_edits_that_do_not_apply_get_a_repair_round_with_the_exact_error(anthropic_run):

@@ -15,10 +15,11 @@ from support import PROGRAMS, fixture_program
 from evo_aor.cli import run_cli
 from evo_aor.episode import EpisodeConfig, run_episode, simulation_for
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.prompting import Prompts
+from evo_aor.prompting import Prompts, RunFacts
 from evo_aor.results import load
 from evo_aor.search import main as search_main
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
+from evo_aor.tasks.facts import measure
 from evo_aor.workers import Backend, EpisodeJob, run_jobs
 
 NEW_TASKS = ("door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang")
@@ -118,8 +119,23 @@ def test_wipe_ends_early_when_an_arm_joint_reaches_its_limit():
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
     spec = get_task(task)
-    text = Prompts().system(spec, spec.default_horizon)
+    facts = measure(spec)
+    run = RunFacts(spec.default_horizon, 5, 80.0, 1.5, facts.text(), "Call the `submit_program` tool exactly once.")
+    text = Prompts().system(spec, run)
     assert spec.success_text in text and spec.prompt_notes in text and f"({spec.default_horizon} steps)" in text
+    assert "80 ms budget" in text and "longer than 1.5 s" in text and "5 consecutive control steps" in text
+    assert "$" not in text.replace("$HOME", "")  # every placeholder filled
+    assert facts.text() in text and "The agentview camera is at" in text
+    assert ("The fingertips reach" in text) == spec.has_gripper
+    if spec.has_gripper:
+        assert 0.09 < facts.gripper["opening_m"] < 0.12 and 0.0 < facts.gripper["reach_open_m"] < 0.03
+        for name in spec.grasp_objects:  # closed on an object, the first joint stops between open and closed
+            width, value = facts.gripper["closed_on"][name]
+            assert (
+                0 < width < facts.gripper["opening_m"]
+                and facts.gripper["open"][0] < value <= facts.gripper["closed_empty"][0]
+            )
+    assert 0.004 < facts.first_step_m < facts.steady_step_m < 0.02
     assert "$action" not in text and "$gripper" not in text and spec.hand in text
     assert f"`get_action` returns {spec.action_size} numbers" in text
     assert f"# {spec.action_size} numbers: dx dy dz" in text

@@ -102,6 +102,7 @@ class AnthropicBackend:
 
     name = "anthropic"
     concurrent = True
+    answer_instructions = "Call the `submit_program` tool exactly once."
 
     def __init__(
         self,
@@ -154,7 +155,7 @@ class AnthropicBackend:
         price = price_for(self.model)
         if price is None:
             return 0.0
-        prompt_tokens = estimated_prompt_tokens(request, self.max_images, self.max_image_side)
+        prompt_tokens = request.size(self.max_images, self.max_image_side).tokens
         return (prompt_tokens * max(price.input, price.cache_write) + request.max_tokens * price.output) / 1e6
 
     def build_params(self, request: LLMRequest) -> dict[str, Any]:
@@ -273,28 +274,6 @@ class AnthropicBackend:
 
 def _has_text(block: Any) -> bool:
     return (block.type == "text" and bool(block.text)) or (block.type == "thinking" and bool(block.thinking))
-
-
-CHARS_PER_TOKEN = 3.0  # English prose runs near 4 characters a token and code near 3: an overestimate
-TOOL_SCHEMA_TOKENS = 1_500  # the submit_program tool definition and the API's tool-use preamble
-
-
-def estimated_prompt_tokens(request: LLMRequest, max_images: int, max_image_side: int) -> int:
-    """A generous estimate of a request's input tokens, for reserving its cost before it is made.
-
-    Text at CHARS_PER_TOKEN; an image as the API counts it, width x height / 750, at the size it is
-    sent (no larger than `max_image_side` on its long edge, and at most 1,600 tokens).
-    """
-    text = sum(len(part.text) for part in request.system) + sum(
-        len(part.text) for part in request.content if isinstance(part, TextPart)
-    )
-    tokens = text / CHARS_PER_TOKEN + TOOL_SCHEMA_TOKENS
-    for part in request.images[:max_images]:
-        image = cv2.imread(part.path, cv2.IMREAD_UNCHANGED)
-        height, width = image.shape[:2] if image is not None else (max_image_side, max_image_side)
-        scale = min(1.0, max_image_side / max(height, width))
-        tokens += min(1_600, (width * scale) * (height * scale) / 750) + len(part.caption) / CHARS_PER_TOKEN
-    return int(tokens) + 1
 
 
 def _last_in_order(chosen: list[dict[str, Any]], blocks: list[dict[str, Any]], limit: int) -> list[dict[str, Any]]:

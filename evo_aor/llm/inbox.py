@@ -27,6 +27,11 @@ class InboxBackend:
 
     name = "inbox"
     concurrent = False
+    answer_instructions = (
+        "Answer by writing `reply.json` in this request's folder: one JSON object with the fields of "
+        "`reply.schema.json` (diagnosis, reasoning, strategy, confidence, and exactly one of edits or code). "
+        "Write it under another name first, then rename it to `reply.json`."
+    )
 
     def __init__(self, inbox_dir: Path, poll_s: float = 1.0, timeout_s: float | None = None) -> None:
         self.inbox_dir = Path(inbox_dir)

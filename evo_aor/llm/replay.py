@@ -27,6 +27,7 @@ class ReplayBackend:
 
     name = "replay"
     concurrent = False
+    answer_instructions = "Call the `submit_program` tool exactly once."  # as the recorded run was asked
 
     def __init__(self, replies: Sequence[dict[str, Any]]) -> None:
         self._replies = [(record.get("kind"), LLMReply.from_dict(record)) for record in replies]

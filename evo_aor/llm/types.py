@@ -7,7 +7,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import cv2
+
 KINDS = ("reflect", "crossover", "explore", "repair")
+CHARS_PER_TOKEN = 3.0  # English prose runs near 4 characters a token and code near 3: an overestimate
+TOOL_SCHEMA_TOKENS = 1_500  # the submit_program tool definition and the API's tool-use preamble
+MAX_IMAGE_TOKENS = 1_600  # the API scales larger images down to about this
+API_IMAGE_SIDE = 1_568  # ... and no side longer than this
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,19 @@ class LLMRequest:
     def images(self) -> tuple[ImagePart, ...]:
         return tuple(part for part in self.content if isinstance(part, ImagePart))
 
+    def size(self, max_images: int = 8, max_image_side: int = API_IMAGE_SIDE) -> PromptSize:
+        """Estimated input tokens with at most `max_images` images, each sent no larger than
+        `max_image_side` on its long edge (the API's own limit by default)."""
+        parts = (*self.system, *self.content)
+        text = sum(len(p.text) if isinstance(p, TextPart) else len(p.caption) for p in parts)
+        image_tokens = 0.0
+        for part in self.images[:max_images]:
+            image = cv2.imread(part.path, cv2.IMREAD_UNCHANGED)
+            height, width = image.shape[:2] if image is not None else (max_image_side, max_image_side)
+            scale = min(1.0, max_image_side / max(height, width))
+            image_tokens += min(MAX_IMAGE_TOKENS, (width * scale) * (height * scale) / 750)
+        return PromptSize(int(text / CHARS_PER_TOKEN) + TOOL_SCHEMA_TOKENS, int(image_tokens) + 1)
+
     def render(self, image_refs: list[str] | None = None) -> tuple[str, list[str]]:
         """The request as markdown, and the paths of its images in order.
 
@@ -77,6 +96,19 @@ class LLMRequest:
                 caption = part.caption or Path(part.path).name
                 lines.append(f"![{caption}]({next(ref_iter)})\n")
         return "\n".join(lines), paths
+
+
+@dataclass(frozen=True)
+class PromptSize:
+    """A generous estimate of a request's input tokens: its text (system prompt, tool definition and
+    content) and its images, each counted as the API counts images, width x height / 750."""
+
+    text_tokens: int
+    image_tokens: int
+
+    @property
+    def tokens(self) -> int:
+        return self.text_tokens + self.image_tokens
 
 
 @dataclass(frozen=True)
@@ -128,6 +160,7 @@ class LLMBackend(Protocol):
 
     name: str
     concurrent: bool  # calls may run in threads beside evaluation (an API); False: answered in order
+    answer_instructions: str  # how the prompt tells the model to answer (a tool call, a file)
 
     def complete(self, request: LLMRequest) -> LLMReply: ...
 

@@ -21,15 +21,20 @@ from pathlib import Path
 
 from evo_aor import evidence
 from evo_aor.edits import EditError, apply_edits
+from evo_aor.episode import episode_config_for
+from evo_aor.evidence import EvidencePreset
 from evo_aor.llm.schema import SubmissionError, parse_submission
 from evo_aor.llm.types import ImagePart, LLMBackend, LLMReply, LLMRequest, TextPart
 from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, Proposal, ProposalBudget
+from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.prompting import Prompts
+from evo_aor.prompting import Prompts, RunFacts
 from evo_aor.rundir import DATABASE_FILE, RunDirectory
 from evo_aor.sandbox.validate import ValidationError
 from evo_aor.scoring import Score
+from evo_aor.systematic import initial_state_hint
 from evo_aor.tasks import get_task
+from evo_aor.tasks.facts import measure
 
 MAX_IMAGES = 8
 
@@ -43,20 +48,20 @@ class LLMMutator:
         backend: LLMBackend,
         prompts: Prompts,
         task: str,
-        horizon: int | None = None,
+        run: RunFacts,
+        preset: EvidencePreset = evidence.PRESETS["full"],
         repair_rounds: int = 2,
         failure_episodes: int = 3,
-        oracle_diagnostics: bool = True,
         backoff_s: float = 2.0,
         max_backoff_s: float = 120.0,
     ):
         self.backend = backend
         self.prompts = prompts
         self.task = get_task(task)
-        self.horizon = horizon or self.task.default_horizon
+        self.run = run
+        self.preset = preset
         self.repair_rounds = repair_rounds
         self.failure_episodes = failure_episodes
-        self.oracle = oracle_diagnostics
         # Files and recordings are answered in order, and an agent answering the inbox (or a replay
         # of one) should see each child's score before the next request, as in the AOR loop.
         self.concurrent = self.overlap = backend.concurrent
@@ -64,12 +69,12 @@ class LLMMutator:
         self.backoff_s, self.max_backoff_s = backoff_s, max_backoff_s
         self._failures = 0  # proposals in a row whose LLM calls failed outright
         self._lock = threading.Lock()
-        self._system = (TextPart(prompts.system(self.task, self.horizon), cache=True),)
+        self._system = (TextPart(prompts.system(self.task, run), cache=True),)
 
     # -- the proposal ----------------------------------------------------------------------
 
     def evidence_seeds(self, context: MutationContext) -> list[int]:
-        return evidence.failure_seeds(context.parent.outcomes, self.failure_episodes)
+        return evidence.failure_seeds(context.parent.outcomes, self.failure_episodes, self.preset)
 
     def propose(self, context: MutationContext) -> Proposal:
         self._back_off()
@@ -161,20 +166,17 @@ class LLMMutator:
             "parent_id": parent.id,
             "parent_strategy": parent.strategy,
             "parent_score": parent.score.text(),
-            "failure_histogram": evidence.failure_histogram(parent.outcomes),
-            "seed_table": evidence.seed_table(parent.outcomes),
+            "failure_histogram": evidence.failure_histogram(parent.outcomes, self.preset),
+            "seed_table": evidence.seed_table(parent.outcomes, self.preset),
             "failure_episodes": episodes,
+            "sheet_note": evidence.sheet_note(self.preset) if images else "",
             "tabu": _tabu_text(context),
             "parent_source": parent.source.rstrip(),
         }
         if context.kind == "reflect":
             values |= {
-                "initial_state_hint": evidence.initial_state_hint(parent.outcomes),
+                "initial_state_hint": initial_state_hint(parent.outcomes) + "\n" if self.preset.hint else "",
                 "regression_note": _regression(context),
-                "oracle_note": " Green circles mark where objects really are; magenta crosses mark where the "
-                "program's Vision put them."
-                if self.oracle
-                else "",
                 "lineage": _lineage_text(context),
                 "stagnation_note": f"\nThis island has not improved for {context.stagnation} generations: consider "
                 "a different approach rather than another small tweak.\n"
@@ -188,8 +190,8 @@ class LLMMutator:
                 "partner_strategy": partner.strategy,
                 "partner_island": partner.island,
                 "partner_score": partner.score.text(),
-                "partner_failure_histogram": evidence.failure_histogram(partner.outcomes),
-                "partner_seed_table": evidence.seed_table(partner.outcomes),
+                "partner_failure_histogram": evidence.failure_histogram(partner.outcomes, self.preset),
+                "partner_seed_table": evidence.seed_table(partner.outcomes, self.preset),
                 "partner_source": partner.source.rstrip(),
             }
         else:
@@ -207,16 +209,21 @@ class LLMMutator:
         if not context.evidence:
             if any(not o.success for o in parent.outcomes):
                 shown = self.evidence_seeds(context)
-                return "\n\n".join(evidence.episode_summary(o) for o in parent.outcomes if o.seed in shown), []
+                summaries = [self._summary(o) for o in parent.outcomes if o.seed in shown]
+                return "\n\n".join(summaries), []
             return "No failures on the search seeds.", []
         sheets_dir = (context.run_dir or Path(".")) / "sheets" / f"{parent.id:05d}"
         sections, images = [], []
         for outcome in context.evidence:
-            sections.append(evidence.episode_summary(outcome))
-            sheet = evidence.contact_sheet(outcome, sheets_dir / f"seed{outcome.seed}.png", annotate=self.oracle)
+            sections.append(self._summary(outcome))
+            sheet = evidence.contact_sheet(outcome, sheets_dir / f"seed{outcome.seed}.png", self.preset)
             if sheet is not None and len(images) < MAX_IMAGES:
-                images.append(ImagePart(str(sheet), caption=f"seed {outcome.seed}: {outcome.failure_mode}"))
+                how = outcome.failure_mode if self.preset.failure_modes else "failed"
+                images.append(ImagePart(str(sheet), caption=f"seed {outcome.seed}: {how}"))
         return "\n\n".join(sections), images
+
+    def _summary(self, outcome: EpisodeOutcome) -> str:
+        return evidence.episode_summary(outcome, self.preset, self.run.step_budget_ms)
 
     def _repair_request(self, context: MutationContext, error: str, previous: dict | None, round_index: int):
         what = (
@@ -234,6 +241,7 @@ class LLMMutator:
             error=error,
             what_to_do=what,
             parent_source=context.parent.source.rstrip(),
+            how_to_answer=self.run.how_to_answer,
             previous_answer=json.dumps(previous, indent=1)[:20_000] if previous is not None else "(none)",
         )
         return LLMRequest(
@@ -263,14 +271,24 @@ def make_llm_mutator(run: RunDirectory) -> LLMMutator:
 
         replies = recorded_replies(Path(spec.split(":", 1)[1]))
         backend = ReplayBackend(replies[run.db.count("calls") :])  # a resumed replay continues where it was
+    task = get_task(config.task)
+    episodes = episode_config_for(config)
+    facts = RunFacts(
+        horizon=episodes.horizon_for(task),
+        success_hold_steps=episodes.success_hold_steps,
+        step_budget_ms=config.step_budget_ms,
+        step_hard_limit_s=config.step_hard_limit_s,
+        robot_facts=measure(task).text(),
+        how_to_answer=backend.answer_instructions,
+    )
     return LLMMutator(
         backend,
         Prompts(config.prompts_dir),
         config.task,
-        config.horizon,
+        facts,
+        evidence.PRESETS[config.evidence],
         config.repair_rounds,
         config.failure_episodes,
-        config.oracle_diagnostics,
         config.llm_backoff_s,
     )
 
@@ -290,7 +308,10 @@ def recorded_replies(run_dir: Path) -> list[dict]:
 
 def _call_record(request: LLMRequest, reply: LLMReply, round_index: int, backend: str) -> dict:
     text, images = request.render()
+    size = request.size()
     return {
+        "text_tokens_estimate": size.text_tokens,
+        "image_tokens_estimate": size.image_tokens,
         "kind": request.kind,
         "round": round_index,
         "backend": backend,
