@@ -22,14 +22,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from evo_aor.evolution.scoring import Score, SeedResult, descriptor
+from evo_aor.evolution.stats import wilson_interval
 from evo_aor.paths import CHECKOUT, existing_path
 from evo_aor.results import Run, load
 from evo_aor.rundir import DATABASE_FILE
-from evo_aor.scoring import Score, SeedResult, descriptor
-from evo_aor.stats import wilson_interval
 
 NOT_CANDIDATES = ("founder", "migration", "reseed")  # programs the engine made itself, not proposals
-COPY_KINDS = ("migration", "reseed")
 CONFIRMED = ("search", "selection")
 SPENT = ("candidates", "episodes", "llm_calls")
 RESULTS_ROOT = CHECKOUT / "results"
@@ -124,15 +123,7 @@ def scores(run: Run, splits: Iterable[str] = CONFIRMED) -> dict[int, Score]:
 
 
 def _seed_results(evaluations: pd.DataFrame) -> list[SeedResult]:
-    return [
-        SeedResult(
-            bool(row.success),
-            int(row.steps),
-            float(row.best_staged_reward),
-            row.failure_mode if isinstance(row.failure_mode, str) else None,
-        )
-        for row in evaluations.itertuples()
-    ]
+    return [SeedResult.of(row) for row in evaluations.itertuples()]
 
 
 def score_change(run: Run, child: int, parent: int) -> float | None:
@@ -175,35 +166,26 @@ def island_bests(run: Run) -> pd.DataFrame:
 
 
 def final_island_bests(run: Run) -> dict[int, int]:
-    """Island -> the program that is its best at the end (the last `new_best` on it)."""
-    bests = island_bests(run)
-    return {int(island): int(group["program_id"].iloc[-1]) for island, group in bests.groupby("island")}
-
-
-def _admission_best(candidates: Iterable[int], confirmed: dict[int, Score]) -> int | None:
-    best = None
-    for program_id in candidates:  # the first of equals wins, as in the engine's max()
-        if best is None or confirmed[program_id].admission_key > confirmed[best].admission_key:
-            best = program_id
-    return best
+    """Island -> its best at the end, as the engine recorded it."""
+    last = run.islands.groupby("island").tail(1)
+    return {int(r.island): int(r.best) for r in last.itertuples() if pd.notna(r.best)}
 
 
 def best_program(run: Run) -> int | None:
-    """The run's best program as the engine reports it: the island best with the highest Wilson lower
-    bound on confirmed evidence (then progress, then fewer steps)."""
-    bests = final_island_bests(run)
-    return _admission_best([bests[i] for i in sorted(bests)], scores(run))
+    """The run's best program as the engine decided it: the island best with the highest Wilson lower
+    bound on confirmed evidence (then progress, then fewer steps), after the run's last change."""
+    recorded = run.islands["run_best"].dropna()
+    return int(recorded.iloc[-1]) if len(recorded) else None
 
 
 def run_best_history(run: Run) -> pd.DataFrame:
-    """The run's best (over its island bests) after every change of an island best."""
+    """The run's best after every change of it, as the engine recorded it."""
     confirmed = scores(run)
-    current: dict[int, int] = {}
-    rows = []
-    for event in island_bests(run).itertuples():
-        current[event.island] = event.program_id
-        best = _admission_best([current[i] for i in sorted(current)], confirmed)
-        rows.append({"time": event.time, "program_id": best} | _score_columns(confirmed[best]))
+    rows, current = [], None
+    for row in run.islands.itertuples():
+        if pd.notna(row.run_best) and int(row.run_best) != current:
+            current = int(row.run_best)
+            rows.append({"time": row.time, "program_id": current} | _score_columns(confirmed[current]))
     columns = ["time", "program_id", "successes", "n", "rate", "low", "high"]
     return _with_spent(run, pd.DataFrame(rows, columns=columns))
 
@@ -292,35 +274,11 @@ def descriptors(run: Run) -> dict[int, str]:
     }
 
 
-def _join_times(run: Run) -> dict[int, float]:
-    """When each program joined its island: decided children and founders after their last
-    search/selection episode, copies when made (founder copies once their original is scored)."""
-    confirmed = run.evaluations[run.evaluations["split"].isin(CONFIRMED)]
-    last = confirmed.groupby("program_id")["created"].max().to_dict()
-    joins: dict[int, float] = {}
-    for row in run.programs.itertuples():
-        decided = last.get(row.score_id)
-        if row.mutation_kind in COPY_KINDS:
-            joins[row.id] = max(row.created, decided or row.created) if not row.parent_ids else row.created
-        elif (row.mutation_kind == "founder" or row.status == "evaluated") and decided is not None:
-            joins[row.id] = decided
-    return joins
-
-
 def _populations(run: Run) -> Iterator[tuple[float, int, frozenset[int]]]:
-    """(time, island, the members it holds) after every change of an island's population; a restart
-    empties the island and keeps only its reseed."""
-    island_of = dict(zip(run.programs["id"], run.programs["island"], strict=True))
-    changes = [(t, 0, int(island_of[p]), p) for p, t in _join_times(run).items()]
-    restarts = run.events[run.events["kind"] == "restart"]
-    changes += [(e.time, 1, int(e.island), int(e.program_id)) for e in restarts.itertuples()]
-    members: dict[int, set[int]] = {}
-    for time, is_restart, island, program_id in sorted(changes):
-        held = members.setdefault(island, set())
-        if is_restart:
-            held.clear()
-        held.add(program_id)
-        yield time, island, frozenset(held)
+    """(time, island, the members it holds) after every change of an island's population, as the
+    engine recorded it."""
+    for row in run.islands.itertuples():
+        yield row.time, int(row.island), frozenset(row.members)
 
 
 def diversity(run: Run) -> pd.DataFrame:

@@ -71,7 +71,7 @@ CREATE TABLE IF NOT EXISTS calls (
     latency_s REAL NOT NULL DEFAULT 0,
     error TEXT,
     confidence REAL,
-    text_tokens_estimate INTEGER,      -- the prompt's text and images as evo_aor.llm.types.PromptSize counts them
+    text_tokens_estimate INTEGER,      -- the prompt's text and images as mutators.llm.types.PromptSize counts them
     image_tokens_estimate INTEGER,
     created REAL NOT NULL
 );
@@ -83,6 +83,16 @@ CREATE TABLE IF NOT EXISTS events (
     program_id INTEGER,
     message TEXT NOT NULL,
     detail TEXT                        -- JSON
+);
+CREATE TABLE IF NOT EXISTS island_history (
+    id INTEGER PRIMARY KEY,
+    time REAL NOT NULL,
+    island INTEGER NOT NULL,
+    generation INTEGER NOT NULL,       -- children decided on the island so far
+    members TEXT NOT NULL,             -- JSON list of program ids
+    best INTEGER,                      -- the island's confirmed best
+    archive TEXT NOT NULL,             -- JSON: descriptor -> program id
+    run_best INTEGER                   -- the run's best over every island's best, after this change
 );
 CREATE TABLE IF NOT EXISTS state (
     key TEXT PRIMARY KEY,
@@ -102,6 +112,57 @@ class EvaluationRow:
     failure_mode: str | None
 
 
+TABLES = ("programs", "evaluations", "calls", "events", "island_history", "state")
+REQUIRED_TABLES = ("programs", "evaluations", "events", "state")  # every run has had these
+
+
+class NotARunDatabase(ValueError):
+    """A file that is not an evo-aor run database; str is one line."""
+
+
+@contextmanager
+def read_only(path: str | Path) -> Iterator[sqlite3.Connection]:
+    """A read-only connection to a run database, safe while a search is still writing it."""
+    connection = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    connection.row_factory = sqlite3.Row
+    try:
+        yield connection
+    finally:
+        connection.close()
+
+
+def tables_of(connection: sqlite3.Connection) -> set[str]:
+    return {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+
+
+def check_run_database(path: Path) -> None:
+    """Refuse a file that is not an evo-aor run database, before anything writes to it."""
+    try:
+        with read_only(path) as connection:
+            tables = tables_of(connection)
+    except sqlite3.DatabaseError as error:
+        raise NotARunDatabase(f"{path} is not a readable run database ({error})") from None
+    missing = set(REQUIRED_TABLES) - tables
+    if missing:
+        raise NotARunDatabase(f"{path} is not an evo-aor run database (no {', '.join(sorted(missing))} table)")
+
+
+def recorded_replies(path: Path) -> list[dict]:
+    """The LLM replies recorded in a run database, in call order, each with its request's kind."""
+    with read_only(path) as connection:
+        rows = connection.execute("SELECT kind, reply FROM calls ORDER BY id").fetchall()
+    return [json.loads(reply) | {"kind": kind} for kind, reply in rows if reply]
+
+
+def recorded_outcome(path: Path, program_id: int, split: str, seed: int) -> dict | None:
+    """The full EpisodeOutcome JSON of one recorded episode."""
+    with read_only(path) as connection:
+        row = connection.execute(
+            "SELECT outcome FROM evaluations WHERE program_id = ? AND split = ? AND seed = ?", (program_id, split, seed)
+        ).fetchone()
+    return None if row is None else json.loads(row[0])
+
+
 class RunDatabase:
     """Thin, explicit access to a run's SQLite file; every write is its own transaction."""
 
@@ -115,6 +176,7 @@ class RunDatabase:
         self._connection.executescript(SCHEMA)
         self._add_missing_columns()
         self._depth = 0
+        self._island_rows: dict[int, tuple] | None = None  # the last island_history row per island
 
     def _add_missing_columns(self) -> None:
         """Columns added since a run was made (its database is otherwise read as it is)."""
@@ -211,6 +273,27 @@ class RunDatabase:
         with self.transaction() as db:
             db.execute("INSERT OR REPLACE INTO state (key, value) VALUES (?, ?)", (key, json.dumps(value)))
 
+    def record_islands(self, islands, run_best: int | None) -> None:
+        """A row per island whose members, best or archive (or the run's best) changed since its last
+        row: the history of island populations that analysis reads instead of re-deriving it."""
+        if self._island_rows is None:
+            last = self._connection.execute(
+                "SELECT * FROM island_history WHERE id IN (SELECT MAX(id) FROM island_history GROUP BY island)"
+            ).fetchall()
+            self._island_rows = {r["island"]: tuple(r)[2:] for r in last}
+        for island in islands:
+            members, archive = json.dumps(island.members), json.dumps(island.archive, sort_keys=True)
+            row = (island.index, island.generation, members, island.best, archive, run_best)
+            if self._island_rows.get(island.index) == row:
+                continue
+            with self.transaction() as db:
+                db.execute(
+                    "INSERT INTO island_history (time, island, generation, members, best, archive, run_best)"
+                    " VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (time.time(), *row),
+                )
+            self._island_rows[island.index] = row
+
     # -- reads -----------------------------------------------------------------------------
 
     def get_state(self, key: str, default=None):
@@ -289,3 +372,9 @@ class RunDatabase:
 
     def events(self) -> list[sqlite3.Row]:
         return self._connection.execute("SELECT * FROM events ORDER BY id").fetchall()
+
+    def events_after(self, event_id: int) -> list[sqlite3.Row]:
+        return self._connection.execute("SELECT * FROM events WHERE id > ? ORDER BY id", (event_id,)).fetchall()
+
+    def last_event_id(self) -> int:
+        return int(self._connection.execute("SELECT COALESCE(MAX(id), 0) FROM events").fetchone()[0])

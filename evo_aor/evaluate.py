@@ -18,10 +18,10 @@ from pathlib import Path
 
 from evo_aor.cli import UsageError, run_cli
 from evo_aor.episode import EpisodeConfig
+from evo_aor.evolution.stats import wilson_interval
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.seeds import parse_seeds
-from evo_aor.stats import wilson_interval
 from evo_aor.tasks import TASKS, get_task
 from evo_aor.workers import Backend, EpisodeJob, frames_path, run_jobs
 

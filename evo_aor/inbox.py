@@ -22,9 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from evo_aor.cli import ArgumentParser, UsageError, run_cli
-from evo_aor.edits import EditError, apply_edits
-from evo_aor.llm.inbox import REPLY_FILE
-from evo_aor.llm.schema import SubmissionError, parse_submission
+from evo_aor.mutators.llm.backends.inbox import REPLY_FILE
+from evo_aor.mutators.llm.edits import EditError, apply_edits
+from evo_aor.mutators.llm.schema import SubmissionError, parse_submission
 from evo_aor.sandbox.validate import ValidationError, validate_source
 
 PROMPT_FILE = "prompt.md"

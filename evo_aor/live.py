@@ -11,16 +11,22 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
+
+if TYPE_CHECKING:
+    from evo_aor.evolution.summary import Progress
 
 
 class LiveView:
+    """Prints and logs what the engine hands it: new events as they happen, a status block every
+    `interval_s` seconds. It reads nothing of the engine's own."""
+
     def __init__(self, log_path: Path, stream: TextIO = sys.stderr, interval_s: float = 10.0, quiet: bool = False):
         self.log = log_path.open("a", encoding="utf-8")
         self.stream = stream
         self.interval_s = interval_s
         self.quiet = quiet
-        self._last_event = 0
+        self.last_event = 0  # the id of the last event shown
         self._last_status = 0.0
         self._episodes_at_start = 0
 
@@ -32,46 +38,40 @@ class LiveView:
         if not self.quiet:
             print(f"[{stamp}] {line}", file=self.stream, flush=True)
 
-    def start(self, engine) -> None:
-        config = engine.config
-        self._episodes_at_start = engine._episodes_used()
-        self._last_event = max((row["id"] for row in engine.db.events()), default=0) - 1
+    def start(self, config, mutator: str, run_path: Path, last_event: int, progress: Progress) -> None:
+        """The run's header; events up to `last_event` (less the latest) count as shown."""
+        self._episodes_at_start = progress.episodes
+        self.last_event = max(last_event - 1, 0)
         arm = "single lineage" if config.single_lineage else f"{config.islands} islands"
         self.say(
-            f"search {config.task}: {arm}, mutator {engine.mutator.name}, budget {config.budget} candidates, "
-            f"{config.workers} worker(s), run {engine.run_dir.path}"
+            f"search {config.task}: {arm}, mutator {mutator}, budget {config.budget} candidates, "
+            f"{config.workers} worker(s), run {run_path}"
         )
-        self._events(engine)
 
-    def tick(self, engine) -> None:
-        self._events(engine)
+    def tick(self, progress: Progress, events: list) -> None:
+        self.events(events)
         now = time.monotonic()
         if now - self._last_status >= self.interval_s:
             self._last_status = now
-            for line in self.status_lines(engine):
+            for line in self.status_lines(progress):
                 self.say(line)
 
-    def status_lines(self, engine) -> list[str]:
-        elapsed = max(time.monotonic() - engine.started, 1e-9)
-        episodes = engine._episodes_used() - self._episodes_at_start
-        rate = episodes / elapsed
-        done = engine.counters["proposals"]
-        budget = engine.config.budget
+    def status_lines(self, progress: Progress) -> list[str]:
+        rate = (progress.episodes - self._episodes_at_start) / max(progress.elapsed_s, 1e-9)
+        done, budget = progress.candidates, progress.budget
         eta = ""
         if done and rate > 0 and done < budget:
-            per_candidate = max(episodes, 1) / max(done, 1)
+            per_candidate = max(progress.episodes - self._episodes_at_start, 1) / max(done, 1)
             eta = f", ETA {((budget - done) * per_candidate / rate) / 60:.1f} min"
         lines = [
-            f"candidates {done}/{budget}, episodes {engine._episodes_used()} ({rate:.2f}/s), "
-            f"{busy_text(engine.utilisation())}, cascade saved {engine.counters['saved_by_cascade']}{eta}"
+            f"candidates {done}/{budget}, episodes {progress.episodes} ({rate:.2f}/s), "
+            f"{busy_text(progress.utilisation)}, cascade saved {progress.saved_by_cascade}{eta}"
         ]
-        if engine.mutator.calls_per_proposal:
-            lines.append("LLM: " + llm_text(engine.db.call_totals(), engine._children()))
-        if engine.finals_started:
-            done, total = engine.held_out_progress()
-            lines.append(f"held-out: {done}/{total} episodes of the final programs")
-        for island in engine.islands:
-            row = engine.island_row(island)
+        if progress.llm is not None:
+            lines.append("LLM: " + llm_text(progress.llm, progress.children))
+        if progress.held_out is not None:
+            lines.append(f"held-out: {progress.held_out[0]}/{progress.held_out[1]} episodes of the final programs")
+        for row in progress.islands:
             lines.append(
                 f"  island {row['island']}: best {row['best']} {row['score']}, gen {row['generation']}, "
                 f"stagnant {row['stagnation']}, {row['members']} programs, families {','.join(row['families'])}, "
@@ -79,14 +79,16 @@ class LiveView:
             )
         return lines
 
-    def _events(self, engine) -> None:
-        for row in engine.db.events():
-            if row["id"] > self._last_event:
-                self._last_event = row["id"]
+    def events(self, events: list) -> None:
+        """Show events (rows of the events table, oldest first) not shown yet."""
+        for row in events:
+            if row["id"] > self.last_event:
+                self.last_event = row["id"]
                 detail = json.loads(row["detail"] or "{}")
                 self.say(f"{row['kind']}: {row['message']}", detail.get("traceback", ""))
 
-    def finish(self, summary) -> None:
+    def finish(self, summary, events: list) -> None:
+        self.events(events)
         self.say(f"stopped: {summary.stop_reason}")
         for line in summary_lines(summary):
             self.say(line)

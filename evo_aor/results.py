@@ -3,25 +3,28 @@
 from __future__ import annotations
 
 import json
-import sqlite3
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pandas as pd
 
 from evo_aor.config import SearchConfig, make_config
+from evo_aor.database import read_only, recorded_outcome, tables_of
 from evo_aor.paths import existing_path
 from evo_aor.rundir import DATABASE_FILE
 
 if TYPE_CHECKING:
     from evo_aor.episode import EpisodeConfig
 
+ISLAND_COLUMNS = ["id", "time", "island", "generation", "members", "best", "archive", "run_best"]
+
 
 @dataclass(frozen=True)
 class Run:
-    """A run's tables: programs, evaluations, events and calls (one row per LLM call)."""
+    """A run's tables: programs, evaluations, events, calls (one row per LLM call) and islands (a row
+    per change of an island's members, best or archive, with the run's best after it)."""
 
     path: Path
     programs: pd.DataFrame
@@ -29,6 +32,7 @@ class Run:
     events: pd.DataFrame
     calls: pd.DataFrame
     config: dict
+    islands: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=ISLAND_COLUMNS))
 
 
 def load(run_dir: str | Path) -> Run:
@@ -37,8 +41,7 @@ def load(run_dir: str | Path) -> Run:
     database = path / DATABASE_FILE
     if not database.is_file():
         raise FileNotFoundError(f"{path} is not an evo-aor run (no {DATABASE_FILE})")
-    connection = sqlite3.connect(f"file:{database}?mode=ro", uri=True)
-    try:
+    with read_only(database) as connection:
         programs = pd.read_sql_query("SELECT * FROM programs ORDER BY id", connection)
         evaluations = pd.read_sql_query(
             "SELECT id, program_id, split, seed, success, steps, best_staged_reward, failure_mode, failure, wall_s,"
@@ -47,27 +50,25 @@ def load(run_dir: str | Path) -> Run:
         )
         events = pd.read_sql_query("SELECT * FROM events ORDER BY id", connection)
         calls = pd.read_sql_query("SELECT * FROM calls ORDER BY id", connection)
-    finally:
-        connection.close()
+        islands = (
+            pd.read_sql_query("SELECT * FROM island_history ORDER BY id", connection)
+            if "island_history" in tables_of(connection)
+            else pd.DataFrame(columns=ISLAND_COLUMNS)  # a run made before island history was recorded
+        )
     programs["parent_ids"] = programs["parent_ids"].map(json.loads)
     programs["diagnosis"] = programs["diagnosis"].map(lambda d: json.loads(d) if isinstance(d, str) else [])
     programs["score_id"] = programs["origin_id"].fillna(programs["id"]).astype(int)
     evaluations["success"] = evaluations["success"].astype(bool)
     events["detail"] = events["detail"].map(lambda d: json.loads(d) if isinstance(d, str) else {})
+    islands["members"] = islands["members"].map(json.loads)
+    islands["archive"] = islands["archive"].map(json.loads)
     config = tomllib.loads((path / "config.toml").read_text()) if (path / "config.toml").is_file() else {}
-    return Run(path, programs, evaluations, events, calls, config)
+    return Run(path, programs, evaluations, events, calls, config, islands)
 
 
 def outcome(run_dir: str | Path, program_id: int, split: str, seed: int) -> dict | None:
     """The full EpisodeOutcome JSON of one recorded episode."""
-    connection = sqlite3.connect(f"file:{Path(run_dir) / DATABASE_FILE}?mode=ro", uri=True)
-    try:
-        row = connection.execute(
-            "SELECT outcome FROM evaluations WHERE program_id = ? AND split = ? AND seed = ?", (program_id, split, seed)
-        ).fetchone()
-    finally:
-        connection.close()
-    return None if row is None else json.loads(row[0])
+    return recorded_outcome(Path(run_dir) / DATABASE_FILE, program_id, split, seed)
 
 
 def program_scores(run: Run, split: str = "search") -> pd.DataFrame:

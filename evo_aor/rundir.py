@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
-from evo_aor.database import RunDatabase
+from evo_aor.database import NotARunDatabase, RunDatabase, check_run_database
 
 CONFIG_FILE = "config.toml"
 DATABASE_FILE = "run.sqlite"
@@ -122,16 +121,9 @@ def open_run(path: str | Path, expected: SearchConfig | None = None) -> RunDirec
 def check_database(path: Path) -> None:
     """Refuse a file that is not an evo-aor run database, before anything writes to it."""
     try:
-        connection = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-        try:
-            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        finally:
-            connection.close()
-    except sqlite3.DatabaseError as error:
-        raise ConfigError(f"{path} is not a readable run database ({error})") from None
-    missing = {"programs", "evaluations", "events", "state"} - tables
-    if missing:
-        raise ConfigError(f"{path} is not an evo-aor run database (no {', '.join(sorted(missing))} table)")
+        check_run_database(path)
+    except NotARunDatabase as error:
+        raise ConfigError(str(error)) from None
 
 
 def _lock(path: Path) -> None:

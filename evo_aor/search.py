@@ -26,7 +26,7 @@ from evo_aor.rundir import RunDirectory, create_run, discard_run, open_run
 from evo_aor.secrets import has_secret
 
 if TYPE_CHECKING:  # the engine, tasks and workers import the simulator: only once a run starts
-    from evo_aor.engine import Summary
+    from evo_aor.evolution.summary import Summary
     from evo_aor.mutators.base import Mutator
 
 
@@ -38,7 +38,7 @@ def run(
     results_root: str | Path = "results",
 ) -> Summary:
     """Run (or resume) a search; the Python API behind the CLI."""
-    from evo_aor.engine import Engine
+    from evo_aor.evolution.engine import Engine
     from evo_aor.tasks import get_task
     from evo_aor.workers import Backend, EpisodePool
 
@@ -74,7 +74,7 @@ def check_mutator_ready(config: SearchConfig) -> None:
             "the anthropic backend needs an API key: set ANTHROPIC_API_KEY (or use --llm inbox, or --mutator tune)"
         )
     if config.llm.startswith("replay:"):
-        from evo_aor.mutators.llm import recorded_replies
+        from evo_aor.mutators.llm.mutator import recorded_replies
 
         recorded_replies(Path(config.llm.split(":", 1)[1]))
 
@@ -85,7 +85,7 @@ def make_mutator(run_dir: RunDirectory) -> Mutator:
         from evo_aor.mutators.tune import TuneMutator
 
         return TuneMutator(run_dir.path, run_seed=config.seed)
-    from evo_aor.mutators.llm import make_llm_mutator
+    from evo_aor.mutators.llm.mutator import make_llm_mutator
 
     return make_llm_mutator(run_dir)
 

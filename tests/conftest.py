@@ -15,7 +15,7 @@ from llm_server import MessagesServer
 import evo_aor  # noqa: F401  (chooses MuJoCo's GL backend before a test module imports mujoco)
 
 if TYPE_CHECKING:
-    from evo_aor.engine import Summary
+    from evo_aor.evolution.summary import Summary
 
 
 @pytest.fixture(autouse=True)

@@ -12,8 +12,9 @@ from dataclasses import replace
 from support import TESTS
 
 from evo_aor.config import SearchConfig
+from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import MutationContext, Proposal
-from evo_aor.scoring import Score
+from evo_aor.vocab import Kind
 
 ISLANDS_DIR = TESTS / "islands"
 GRASP = (ISLANDS_DIR / "lift" / "grasp.py").read_text()
@@ -55,7 +56,7 @@ class ScriptedMutator:
     name = "scripted"
     concurrent = False
     overlap = True
-    supports_explore = False
+    kinds = (Kind.REFLECT, Kind.CROSSOVER, Kind.EXPLORE)  # the engine asks; the script decides
     calls_per_proposal = 0
 
     def __init__(self, script: Callable[[MutationContext], str | None]):
@@ -77,7 +78,7 @@ class ScriptedMutator:
 
 def run_engine(config: SearchConfig, mutator, out, status_every_s: float = 10.0):
     """Run the real engine with `mutator` on real workers; returns (summary, Run tables)."""
-    from evo_aor.engine import Engine
+    from evo_aor.evolution.engine import Engine
     from evo_aor.live import LiveView
     from evo_aor.paths import seed_program_files
     from evo_aor.results import load

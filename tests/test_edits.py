@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from evo_aor.edits import Edit, EditError, apply_edits, parse_search_replace_blocks
+from evo_aor.mutators.llm.edits import Edit, EditError, apply_edits, parse_search_replace_blocks
 
 PARENT = """STRATEGY = "top-down grasp"
 PARAMS = {"gain": (8.0, 2.0, 15.0)}

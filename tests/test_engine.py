@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from engine_support import ScriptedMutator, blind_variant, grasp_variant, run_engine, small
 
-from evo_aor.engine import SeedSplits
+from evo_aor.evolution.splits import SeedSplits
 
 
 def programs_by_kind(run, kind):

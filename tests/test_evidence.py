@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from evo_aor.diagnostics import classify_failure
-from evo_aor.evidence import PRESETS, episode_summary, seed_table
+from evo_aor.mutators.llm.evidence import PRESETS, episode_summary, seed_table
+from evo_aor.mutators.llm.systematic import initial_state_hint
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.systematic import initial_state_hint
 from evo_aor.tasks import get_task
 
 FULL = PRESETS["full"]

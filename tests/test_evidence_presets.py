@@ -14,14 +14,14 @@ from llm_server import MessagesServer, Scripted
 from support import ISLANDS, TESTS
 
 from evo_aor.episode import EpisodeConfig, run_episode
-from evo_aor.evidence import PRESETS, TILE
-from evo_aor.llm.replay import ReplayBackend
+from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, TabuEntry
-from evo_aor.mutators.llm import LLMMutator
+from evo_aor.mutators.llm.backends.replay import ReplayBackend
+from evo_aor.mutators.llm.evidence import PRESETS, TILE
+from evo_aor.mutators.llm.mutator import LLMMutator
+from evo_aor.mutators.llm.prompting import Prompts, RunFacts
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.prompting import Prompts, RunFacts
-from evo_aor.scoring import Score
 from evo_aor.search import run as search
 from evo_aor.tasks import get_task
 from evo_aor.tasks.facts import measure

@@ -9,8 +9,8 @@ import time
 from engine_support import BLIND
 
 from evo_aor.inbox import main
-from evo_aor.llm.inbox import InboxBackend
-from evo_aor.llm.types import LLMRequest, TextPart
+from evo_aor.mutators.llm.backends.inbox import InboxBackend
+from evo_aor.mutators.llm.types import LLMRequest, TextPart
 
 PARENT = BLIND  # PARAMS = {"down_steps": (8, 1, 50), "speed": (0.5, 0.0, 1.0)}
 REPLY = {"diagnosis": ["slow"], "reasoning": "r", "strategy": "faster", "confidence": 0.5}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evo_aor.islands import (
+from evo_aor.evolution.islands import (
     Island,
     SamplingConfig,
     archive_improves,
@@ -15,7 +15,7 @@ from evo_aor.islands import (
     sample_parent,
     temperature,
 )
-from evo_aor.scoring import Score
+from evo_aor.evolution.scoring import Score
 
 
 def score(successes, n=16, staged=0.5):

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from llm_server import MessagesServer, Scripted
 
-from evo_aor.llm.anthropic_backend import AnthropicBackend, cost_usd, price_for
-from evo_aor.llm.inbox import InboxBackend
-from evo_aor.llm.replay import ReplayBackend, ReplayExhausted, ReplayMismatch
-from evo_aor.llm.schema import SUBMIT_PROGRAM_TOOL, reply_schema_text
-from evo_aor.llm.types import ImagePart, LLMReply, LLMRequest, TextPart
+from evo_aor.mutators.llm.backends.anthropic import AnthropicBackend, cost_usd, price_for
+from evo_aor.mutators.llm.backends.inbox import InboxBackend
+from evo_aor.mutators.llm.backends.replay import ReplayBackend, ReplayExhausted, ReplayMismatch
+from evo_aor.mutators.llm.schema import SUBMIT_PROGRAM_TOOL, reply_schema_text
+from evo_aor.mutators.llm.types import ImagePart, LLMReply, LLMRequest, TextPart
 from evo_aor.secrets import forget_secrets
 
 KEY = "sk-test-not-a-secret"

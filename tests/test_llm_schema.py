@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from evo_aor.edits import Edit
-from evo_aor.llm.schema import (
+from evo_aor.mutators.llm.edits import Edit
+from evo_aor.mutators.llm.schema import (
     INPUT_SCHEMA,
     MAX_PROGRAM_CHARS,
     SUBMIT_PROGRAM_TOOL,

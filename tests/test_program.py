@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 from support import fixture_program
 
+from evo_aor.evolution.stats import wilson_interval
 from evo_aor.program import Program
 from evo_aor.sandbox.validate import ValidationError
 from evo_aor.seeds import SeedRangeError, parse_seeds
-from evo_aor.stats import wilson_interval
 
 
 def test_params_and_strategy_are_read_without_running_the_program():

@@ -14,8 +14,8 @@ from support import PROGRAMS, fixture_program
 
 from evo_aor.cli import run_cli
 from evo_aor.episode import EpisodeConfig, run_episode, simulation_for
+from evo_aor.mutators.llm.prompting import Prompts, RunFacts
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.prompting import Prompts, RunFacts
 from evo_aor.results import load
 from evo_aor.search import main as search_main
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from evo_aor.evolution.scoring import Score
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.scoring import Score
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,7 @@ class Mutator(Protocol):
     name: str
     concurrent: bool  # True if propose is slow and may run in a thread beside evaluation
     overlap: bool  # True if a proposal may be made while other children are still being evaluated
-    supports_explore: bool
+    kinds: tuple[str, ...]  # the kinds of child it makes (Kind: reflect, crossover, explore; tune)
     calls_per_proposal: int  # the most LLM calls one proposal makes (0: it makes none)
 
     def evidence_seeds(self, context: MutationContext) -> list[int]:

@@ -14,9 +14,10 @@ import optuna
 from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
+from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import MutationContext, Proposal
 from evo_aor.program import Program
-from evo_aor.scoring import Score
+from evo_aor.vocab import Kind
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -25,7 +26,7 @@ class TuneMutator:
     name = "tune"
     concurrent = False  # a TPE ask takes milliseconds
     overlap = True
-    supports_explore = False
+    kinds = (Kind.TUNE,)
     calls_per_proposal = 0
 
     def __init__(self, run_dir: Path, run_seed: int = 0, startup_trials: int = 6):

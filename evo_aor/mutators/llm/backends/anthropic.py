@@ -15,8 +15,8 @@ import anthropic
 import cv2
 
 from evo_aor.config import DEFAULT_MODEL
-from evo_aor.llm.schema import SUBMIT_PROGRAM_TOOL, TOOL_NAME, SubmissionError, parse_submission
-from evo_aor.llm.types import ImagePart, LLMReply, LLMRequest, TextPart
+from evo_aor.mutators.llm.schema import SUBMIT_PROGRAM_TOOL, TOOL_NAME, SubmissionError, parse_submission
+from evo_aor.mutators.llm.types import ImagePart, LLMReply, LLMRequest, TextPart
 from evo_aor.secrets import take_secret
 
 log = logging.getLogger(__name__)

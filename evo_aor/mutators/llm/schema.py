@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from evo_aor.edits import Edit, EditError, parse_search_replace_blocks
+from evo_aor.mutators.llm.edits import Edit, EditError, parse_search_replace_blocks
 from evo_aor.sandbox.validate import MAX_SOURCE_BYTES
 
 TOOL_NAME = "submit_program"

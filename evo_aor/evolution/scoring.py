@@ -11,17 +11,31 @@ from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from evo_aor.stats import wilson_interval
+from evo_aor.evolution.stats import wilson_interval
 
 SOLVED = "solved"
 
 
 @dataclass(frozen=True)
 class SeedResult:
+    """What scores read of one episode."""
+
     success: bool
     steps: int
     staged: float
     failure_mode: str | None
+
+    @classmethod
+    def of(cls, record) -> SeedResult:
+        """From anything that has an episode's `success`, `steps`, `best_staged_reward` and
+        `failure_mode` (an outcome, a database row, a DataFrame row)."""
+        mode = record.failure_mode
+        return cls(
+            bool(record.success),
+            int(record.steps),
+            float(record.best_staged_reward),
+            mode if isinstance(mode, str) else None,
+        )
 
 
 @dataclass(frozen=True)

@@ -14,34 +14,35 @@ from __future__ import annotations
 
 import json
 import re
-import sqlite3
 import threading
 import time
 from pathlib import Path
 
-from evo_aor import evidence
-from evo_aor.edits import EditError, apply_edits
+from evo_aor.database import recorded_replies as read_recorded_replies
 from evo_aor.episode import episode_config_for
-from evo_aor.evidence import EvidencePreset
-from evo_aor.llm.schema import SubmissionError, parse_submission
-from evo_aor.llm.types import ImagePart, LLMBackend, LLMReply, LLMRequest, TextPart
+from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, Proposal, ProposalBudget
+from evo_aor.mutators.llm import evidence
+from evo_aor.mutators.llm.edits import EditError, apply_edits
+from evo_aor.mutators.llm.evidence import EvidencePreset
+from evo_aor.mutators.llm.prompting import Prompts, RunFacts
+from evo_aor.mutators.llm.schema import SubmissionError, parse_submission
+from evo_aor.mutators.llm.systematic import initial_state_hint
+from evo_aor.mutators.llm.types import ImagePart, LLMBackend, LLMReply, LLMRequest, TextPart
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.prompting import Prompts, RunFacts
 from evo_aor.rundir import DATABASE_FILE, RunDirectory
 from evo_aor.sandbox.validate import ValidationError
-from evo_aor.scoring import Score
-from evo_aor.systematic import initial_state_hint
 from evo_aor.tasks import get_task
 from evo_aor.tasks.facts import measure
+from evo_aor.vocab import Kind
 
 MAX_IMAGES = 8
 
 
 class LLMMutator:
     name = "llm"
-    supports_explore = True
+    kinds = (Kind.REFLECT, Kind.CROSSOVER, Kind.EXPLORE)
 
     def __init__(
         self,
@@ -257,17 +258,17 @@ def make_llm_mutator(run: RunDirectory) -> LLMMutator:
     config = run.config
     spec = config.llm
     if spec == "anthropic":
-        from evo_aor.llm.anthropic_backend import AnthropicBackend
+        from evo_aor.mutators.llm.backends.anthropic import AnthropicBackend
 
         backend: LLMBackend = AnthropicBackend(
             model=config.model, max_concurrency=config.proposals_in_flight, max_image_side=1024
         )
     elif spec == "inbox":
-        from evo_aor.llm.inbox import InboxBackend
+        from evo_aor.mutators.llm.backends.inbox import InboxBackend
 
         backend = InboxBackend(run.path / "inbox")
     else:
-        from evo_aor.llm.replay import ReplayBackend
+        from evo_aor.mutators.llm.backends.replay import ReplayBackend
 
         replies = recorded_replies(Path(spec.split(":", 1)[1]))
         backend = ReplayBackend(replies[run.db.count("calls") :])  # a resumed replay continues where it was
@@ -298,12 +299,7 @@ def recorded_replies(run_dir: Path) -> list[dict]:
     database = run_dir / DATABASE_FILE
     if not database.is_file():
         raise FileNotFoundError(f"replay source {run_dir} is not an evo-aor run (no {DATABASE_FILE})")
-    connection = sqlite3.connect(f"file:{database}?mode=ro", uri=True)
-    try:
-        rows = connection.execute("SELECT kind, reply FROM calls ORDER BY id").fetchall()
-    finally:
-        connection.close()
-    return [json.loads(reply) | {"kind": kind} for kind, reply in rows if reply]
+    return read_recorded_replies(database)
 
 
 def _call_record(request: LLMRequest, reply: LLMReply, round_index: int, backend: str) -> dict:

@@ -6,8 +6,8 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from evo_aor.llm.types import LLMReply, LLMRequest
 from evo_aor.mutators.base import MutatorFatal
+from evo_aor.mutators.llm.types import LLMReply, LLMRequest
 
 
 class ReplayError(MutatorFatal):

@@ -9,8 +9,8 @@ import threading
 import time
 from pathlib import Path
 
-from evo_aor.llm.schema import SubmissionError, parse_submission, reply_schema_text
-from evo_aor.llm.types import LLMReply, LLMRequest
+from evo_aor.mutators.llm.schema import SubmissionError, parse_submission, reply_schema_text
+from evo_aor.mutators.llm.types import LLMReply, LLMRequest
 
 REPLY_FILE = "reply.json"
 

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from evo_aor.scoring import Score
+from evo_aor.evolution.scoring import Score
 
 
 @dataclass
