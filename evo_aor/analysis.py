@@ -25,6 +25,7 @@ import pandas as pd
 from evo_aor.paths import CHECKOUT, existing_path
 from evo_aor.results import Run, load
 from evo_aor.rundir import DATABASE_FILE
+from evo_aor.sandbox.layers import FLAG, LAYERS, weaker_text
 from evo_aor.scoring import Score, SeedResult, descriptor
 from evo_aor.stats import wilson_interval
 
@@ -436,8 +437,20 @@ def settings(run: Run) -> pd.DataFrame:
         ("cost limit", f"does not apply: {no_llm}" if no_llm else _limit(config.get("max_cost_usd"), "${:.2f}")),
         ("seeds", ", ".join(seeds) + f"; run seed {config.get('seed', '-')}"),
         ("horizon", str(config.get("horizon") or "the task's default")),
+        ("sandbox", sandbox_text(run)),
     ]
     return pd.DataFrame(rows, columns=["", "value"])
+
+
+def sandbox_text(run: Run) -> str:
+    """Whether the run required every sandbox layer, and the layers it went without if it did not."""
+    allowed = run.config.get("allow_weaker_sandbox")
+    if not allowed:
+        return f"every layer required ({', '.join(LAYERS)})"
+    events = run.events[run.events["kind"] == "sandbox"] if "kind" in run.events else run.events.iloc[0:0]
+    missing = {k: v for detail in events["detail"] for k, v in detail.items()} if len(events) else {}
+    went = weaker_text(missing) if missing else "no layer was missing"
+    return f"{FLAG} {allowed}: {went}"
 
 
 NOT_RECORDED_EVIDENCE = "not recorded in the run's config"

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Callable
 
 from evo_aor.config import ConfigError
-from evo_aor.errors import PromptError, UnknownTaskError, UsageError
+from evo_aor.errors import PromptError, SandboxRefused, UnknownTaskError, UsageError
 from evo_aor.sandbox.validate import ValidationError
 from evo_aor.secrets import API_KEYS, hold_secret
 from evo_aor.seeds import SeedRangeError
@@ -29,6 +29,7 @@ INPUT_ERRORS = (
     SeedRangeError,
     UnknownTaskError,
     PromptError,
+    SandboxRefused,
     FileNotFoundError,
 )
 
@@ -41,6 +42,8 @@ def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = No
     try:
         return main(argv)
     except INPUT_ERRORS as error:
+        for line in getattr(error, "lines", ()):  # a refused sandbox: one line per missing layer
+            print(line, file=sys.stderr)
         message = " ".join(str(error).split()) or type(error).__name__
         print(f"error: {message}", file=sys.stderr)
         return 2

@@ -8,10 +8,16 @@ from pathlib import Path
 
 import tomli_w
 
+from evo_aor.sandbox.layers import parse_layers
+
 MUTATORS = ("tune", "llm")
 SELECTIONS = ("boltzmann", "rank")
 RESTART_MODES = ("reseed", "explore")
 DEFAULT_MODEL = "claude-sonnet-5-5"  # the newest Sonnet the installed anthropic SDK lists
+
+
+# Settings of where a run executes, not of what it searches: a resume may change them.
+MACHINE_SETTINGS = ("islands_dir", "prompts_dir", "scheduler", "backend", "workers", "allow_weaker_sandbox")
 
 
 class ConfigError(ValueError):
@@ -55,6 +61,9 @@ class SearchConfig:
     episode_wall_limit_s: float = 1800.0
     watchdog_s: float | None = None  # a worker silent this long is hung (None: max(300, load limit + 60) s)
     worker_memory_mb: int = 8192
+    # Sandbox layers a run may go without, e.g. "netns,landlock" (None: every layer is required and a
+    # machine that lacks one refuses the run).
+    allow_weaker_sandbox: str | None = None
     proposals_in_flight: int = 2  # concurrent LLM proposals
     repair_rounds: int = 2
     llm_backoff_s: float = 2.0  # after failed LLM calls, wait 1x, 2x, 4x... this before the next proposal
@@ -74,13 +83,18 @@ class SearchConfig:
             return self
         return replace(self, islands=1, archive_parent_probability=0.0, periodic_reset_every=None)
 
+    @property
+    def weaker_sandbox(self) -> tuple[str, ...]:
+        """The layers named by `allow_weaker_sandbox`."""
+        return parse_layers(self.allow_weaker_sandbox)
+
     def to_toml(self) -> str:
         return tomli_w.dumps({k: v for k, v in asdict(self).items() if v is not None})
 
     def comparable(self) -> dict:
         """What must match for a resume: everything but where files are found."""
         data = asdict(self)
-        for key in ("islands_dir", "prompts_dir", "scheduler", "backend", "workers"):
+        for key in MACHINE_SETTINGS:
             data.pop(key)
         return data
 
@@ -152,6 +166,14 @@ def _problems(config: SearchConfig):
         yield f"unknown restart_mode {config.restart_mode!r} (known: {', '.join(RESTART_MODES)})"
     if config.backend not in ("loky", "dask", "inline"):
         yield f"unknown backend {config.backend!r} (known: loky, dask, inline)"
+    if config.allow_weaker_sandbox is not None:
+        if not isinstance(config.allow_weaker_sandbox, str):
+            yield f"allow_weaker_sandbox must be layer names separated by commas, got {config.allow_weaker_sandbox!r}"
+        else:
+            try:
+                parse_layers(config.allow_weaker_sandbox)
+            except ValueError as error:
+                yield f"allow_weaker_sandbox: {error}"
     if config.backend == "dask" and not config.scheduler:
         yield "the dask backend needs --scheduler ADDRESS or --scheduler local"
     if not (config.llm in ("anthropic", "inbox") or config.llm.startswith("replay:")):

@@ -165,6 +165,7 @@ class Summary:
     children: int = 0  # candidates that were programs (evaluated, stopped, duplicate or rejected)
     failed: str | None = None  # why the run could not go on (then it exits with code 1)
     llm: dict = field(default_factory=dict)  # calls, tokens and cost of the whole run (RunDatabase.call_totals)
+    weaker_sandbox: dict = field(default_factory=dict)  # layers this session's episodes went without, by choice
 
 
 class Engine:
@@ -204,6 +205,7 @@ class Engine:
         self.failed: str | None = None
         self.recent_failures: list[str | None] = []  # the latest proposals' failure categories
         self.finals_started = False
+        self.weaker_sandbox: dict[str, str] = {}  # accepted missing layers, as the episodes reported them
 
     # == the run ===============================================================================
 
@@ -642,6 +644,9 @@ class Engine:
                 return
             outcome = _lost_episode(self.config.task, episode.seed, f"worker died twice: {reason}", "crash")
         self.busy_s += outcome.wall_s
+        self.weaker_sandbox.update(outcome.weaker_sandbox)
+        if outcome.failure_mode == "sandbox":  # a worker whose jail lacks a layer: nothing was run
+            return self._fail(outcome.failure)
         if episode.split == EVIDENCE:
             return self._on_evidence(episode, outcome)
         candidate = self.candidates.get(episode.program_id)
@@ -964,6 +969,7 @@ class Engine:
             children=self._children(),
             failed=self.failed,
             llm=self.db.call_totals() if self.mutator.calls_per_proposal else {},
+            weaker_sandbox=dict(self.weaker_sandbox),
         )
 
     def _children(self) -> int:

@@ -55,6 +55,7 @@ def episode_config_for(config: SearchConfig) -> EpisodeConfig:
             step_budget_ms=config.step_budget_ms,
             step_hard_limit_s=config.step_hard_limit_s,
             load_limit_s=config.policy_load_limit_s,
+            weaker_sandbox=config.weaker_sandbox,
         ),
     )
 
@@ -142,6 +143,7 @@ class _EpisodeRunner:
             policy.close()
             self.outcome.printed = policy.printed[:4000]
             self.outcome.jail = policy.jail_report
+            self.outcome.weaker_sandbox = policy.weaker_layers()
         self._finish(renders_before, started)
         return self.outcome
 

@@ -18,3 +18,11 @@ class UnknownTaskError(ValueError):
 
 class PromptError(ValueError):
     """A prompts directory without a template, or a template missing a placeholder's value."""
+
+
+class SandboxRefused(ValueError):
+    """A sandbox layer is missing and the user did not accept it: `lines` says which, one per layer."""
+
+    def __init__(self, lines: list[str] | tuple[str, ...], message: str):
+        super().__init__(message)
+        self.lines = tuple(lines)

@@ -1,10 +1,13 @@
 """Score a policy program over seeded episodes: `evaluate(...)` and `python -m evo_aor.evaluate`.
 
     python -m evo_aor.evaluate PROGRAM.py --task stack --seeds 0:20 --workers 2 [--json OUT.json]
-                               [--frames DIR] [--horizon N]
+                               [--frames DIR] [--horizon N] [--allow-weaker-sandbox LAYER[,LAYER]]
 
 A program is validated, then started and stepped once (the smoke test) before any episode runs;
-a program that fails either is rejected with a one-line reason.
+a program that fails either is rejected with a one-line reason. The smoke test's policy process
+must show every sandbox layer on: each missing one is a line on stderr, and the evaluation is refused
+(exit code 2) unless `--allow-weaker-sandbox` names it; accepted, it is in the table, the JSON and
+every outcome.
 """
 
 from __future__ import annotations
@@ -20,12 +23,15 @@ from evo_aor.cli import UsageError, run_cli
 from evo_aor.episode import EpisodeConfig
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
+from evo_aor.sandbox.client import PolicyLimits
+from evo_aor.sandbox.layers import FLAG, LAYERS, check_reports, parse_layers, weaker_text
 from evo_aor.seeds import parse_seeds
 from evo_aor.stats import wilson_interval
 from evo_aor.tasks import get_task
 from evo_aor.workers import Backend, EpisodeJob, frames_path, run_jobs
 
 POLICY_FAILURES = ("rejected", "crash", "timeout", "protocol")
+SANDBOX_FAILURE = "sandbox"  # a layer of the jail is missing and was not accepted: no program ran
 
 
 class ProgramRejected(ValueError):
@@ -39,6 +45,7 @@ class Evaluation:
     task: str
     program_hash: str
     outcomes: list[EpisodeOutcome] = field(default_factory=list)
+    weaker_sandbox: dict[str, str] = field(default_factory=dict)  # layers accepted as missing, as found
 
     @property
     def n(self) -> int:
@@ -66,18 +73,24 @@ class Evaluation:
             "n": self.n,
             "ci_low": low,
             "ci_high": high,
+            "weaker_sandbox": self.weaker_sandbox,
             "episodes": [_episode_row(o) | {"outcome": o.to_dict()} for o in self.outcomes],
         }
 
 
-def smoke_test(program: Program, task: str, seed: int, config: EpisodeConfig, backend: Backend) -> None:
-    """Start the program and run one step in a worker; raises ProgramRejected with the reason."""
+def smoke_test(program: Program, task: str, seed: int, config: EpisodeConfig, backend: Backend) -> dict[str, str]:
+    """Start the program and run one step in a worker; returns the sandbox layers its policy process
+    went without by the config's choice. Raises SandboxRefused when one is missing that was not
+    accepted, ProgramRejected (with the reason) when the program fails."""
     job = EpisodeJob(program.source, task, seed, replace(config, horizon=1, record_trace=False))
     (outcome,) = run_jobs([job], backend)
+    # An empty report: the process died before it jailed itself, which the failure below says.
+    weaker = check_reports({"the worker": outcome.jail}, config.limits.weaker_sandbox) if outcome.jail else {}
     if outcome.failure_mode in POLICY_FAILURES:
         raise ProgramRejected(outcome.failure)
     if outcome.exceptions:
         raise ProgramRejected(f"first step raised {outcome.first_exception}")
+    return weaker
 
 
 def evaluate(
@@ -95,11 +108,13 @@ def evaluate(
     program = program if isinstance(program, Program) else Program(program)
     task_name = get_task(task).name
     backend = backend or Backend(workers=workers)
-    if smoke:
-        smoke_test(program, task_name, seeds[0], config, backend)
+    weaker = smoke_test(program, task_name, seeds[0], config, backend) if smoke else {}
     jobs = [EpisodeJob(program.source, task_name, int(s), config, frames_path(frames_dir)) for s in seeds]
-    evaluation = Evaluation(task_name, program.code_hash)
+    evaluation = Evaluation(task_name, program.code_hash, weaker_sandbox=weaker)
     for outcome in run_jobs(jobs, backend):
+        if outcome.failure_mode == SANDBOX_FAILURE:  # a worker without a layer the smoke test had
+            check_reports({f"worker {outcome.worker_pid}": outcome.jail}, config.limits.weaker_sandbox)
+        evaluation.weaker_sandbox.update(outcome.weaker_sandbox)
         evaluation.outcomes.append(outcome)
         if on_outcome is not None:
             on_outcome(outcome)
@@ -132,6 +147,8 @@ def format_table(evaluation: Evaluation) -> str:
         f"success {evaluation.successes}/{evaluation.n} = {evaluation.success_rate:.0%} "
         f"(95% Wilson interval {low:.0%}-{high:.0%})"
     )
+    if evaluation.weaker_sandbox:
+        lines.append(f"sandbox: {weaker_text(evaluation.weaker_sandbox)} ({FLAG})")
     return "\n".join(lines)
 
 
@@ -144,6 +161,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--horizon", type=int, default=None, help="control steps (default: the task's)")
     parser.add_argument("--json", dest="json_out", help="write the results as JSON here")
     parser.add_argument("--frames", help="save key frames (PNG) under this directory")
+    parser.add_argument(
+        FLAG,
+        dest="allow_weaker_sandbox",
+        metavar="LAYER[,LAYER]",
+        help=f"run even though these sandbox layers are missing ({', '.join(LAYERS)}); default: none",
+    )
     return parser
 
 
@@ -157,8 +180,16 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError(f"--horizon must be at least 1, got {args.horizon}")
     task = get_task(args.task).name
     seeds = parse_seeds(args.seeds)
+    try:
+        weaker = parse_layers(args.allow_weaker_sandbox)
+    except ValueError as error:
+        raise UsageError(f"{FLAG}: {error}") from None
     program = Program.from_file(args.program)
-    config = EpisodeConfig(horizon=args.horizon, record_trace=False)
+    config = EpisodeConfig(horizon=args.horizon, record_trace=False, limits=PolicyLimits(weaker_sandbox=weaker))
+    try:  # before the progress bar: its sandbox lines and its rejection stand on their own lines
+        accepted = smoke_test(program, task, seeds[0], config, Backend(workers=args.workers))
+    except ProgramRejected as rejection:
+        raise UsageError(f"program rejected: {rejection}") from None
     with tqdm(total=len(seeds), desc=f"{program.name} on {task}", unit="episode", file=sys.stderr) as bar:
         successes: list[bool] = []
 
@@ -167,10 +198,10 @@ def main(argv: list[str] | None = None) -> int:
             bar.update(1)
             bar.set_postfix_str(f"{sum(successes)}/{len(successes)} ok")
 
-        try:
-            evaluation = evaluate(program, task, seeds, args.workers, config, args.frames, on_outcome=on_outcome)
-        except ProgramRejected as rejection:
-            raise UsageError(f"program rejected: {rejection}") from None
+        evaluation = evaluate(
+            program, task, seeds, args.workers, config, args.frames, on_outcome=on_outcome, smoke=False
+        )
+    evaluation.weaker_sandbox = accepted | evaluation.weaker_sandbox
     print(format_table(evaluation))
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(evaluation.to_dict(), indent=1, default=str))

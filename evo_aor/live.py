@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from evo_aor.sandbox.layers import weaker_text
+
 
 class LiveView:
     def __init__(self, log_path: Path, stream: TextIO = sys.stderr, interval_s: float = 10.0, quiet: bool = False):
@@ -116,6 +118,8 @@ def summary_lines(summary) -> list[str]:
     ]
     if summary.llm:
         lines.append("LLM: " + llm_text(summary.llm, summary.children))
+    if summary.weaker_sandbox:
+        lines.append(f"sandbox: {weaker_text(summary.weaker_sandbox)} (--allow-weaker-sandbox)")
     if summary.best_program is not None:
         held = summary.held_out.get(summary.best_program)
         held_text = held.text() if held else "not scored"

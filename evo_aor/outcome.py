@@ -41,6 +41,7 @@ class EpisodeOutcome:
     wall_s: float = 0.0
     printed: str = ""
     jail: dict = field(default_factory=dict)  # which sandbox layers were on in the policy process
+    weaker_sandbox: dict = field(default_factory=dict)  # layers missing by the user's choice: {layer: status}
     worker_pid: int = 0  # the process that ran the simulator
     trace: list[dict] | None = None  # per step: phase, action, features, eef (only if recorded)
 

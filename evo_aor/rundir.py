@@ -6,7 +6,7 @@ import os
 import shutil
 import sqlite3
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
@@ -66,6 +66,11 @@ class RunDirectory:
 
     def program_path(self, program_id: int) -> Path:
         return program_file(self.path, program_id)
+
+    def update_config(self, **changes) -> None:
+        """Change settings of where the run executes (a resume's), in memory and in its config file."""
+        self.config = replace(self.config, **changes)
+        (self.path / CONFIG_FILE).write_text(self.config.to_toml())
 
     def close(self) -> None:
         self.db.close()

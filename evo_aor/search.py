@@ -2,9 +2,13 @@
 
     python -m evo_aor.search stack [--islands 4] [--mutator tune|llm] [--llm anthropic|inbox|replay:DIR]
         [--budget N] [--workers 2] [--out DIR] [--resume DIR] [--config FILE.toml] [--single-lineage]
+        [--backend dask --scheduler ADDRESS|local] [--allow-weaker-sandbox LAYER[,LAYER]]
 
-With no API key and no explicit mutator it runs the offline `tune` mutator and says so. A run that
-cannot go on (its proposals keep failing for one reason, a replay that no longer fits) stops with
+With no API key and no explicit mutator it runs the offline `tune` mutator and says so. Before the
+first episode a real policy process is started where episodes run, and every sandbox layer its jail
+lacks is one line on stderr; a missing layer refuses the run (exit code 2, nothing written) unless
+`--allow-weaker-sandbox` names it, and then the run's config, events, summary and every outcome say
+so. A run that cannot go on (its proposals keep failing for one reason, a replay that no longer fits) stops with
 that reason on one line and exit code 1; bad input is one line and exit code 2, before anything is
 written.
 """
@@ -18,16 +22,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, get_args, get_type_hints
 
 from evo_aor.cli import UsageError, run_cli
-from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
+from evo_aor.config import MACHINE_SETTINGS, ConfigError, SearchConfig, load_config_file, make_config
 from evo_aor.live import LiveView
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
 from evo_aor.rundir import RunDirectory, create_run, discard_run, open_run
+from evo_aor.sandbox.layers import check_reports, weaker_text
 from evo_aor.secrets import has_secret
 
 if TYPE_CHECKING:  # the engine, tasks and workers import the simulator: only once a run starts
     from evo_aor.engine import Summary
     from evo_aor.mutators.base import Mutator
+    from evo_aor.workers import EpisodePool
 
 
 def run(
@@ -37,8 +43,9 @@ def run(
     quiet: bool = False,
     results_root: str | Path = "results",
 ) -> Summary:
-    """Run (or resume) a search; the Python API behind the CLI."""
-    from evo_aor.engine import Engine
+    """Run (or resume) a search; the Python API behind the CLI. Raises SandboxRefused when a sandbox
+    layer is missing where episodes run and `config.allow_weaker_sandbox` does not name it."""
+    from evo_aor.episode import episode_config_for
     from evo_aor.tasks import get_task
     from evo_aor.workers import Backend, EpisodePool
 
@@ -48,12 +55,36 @@ def run(
     for path in founders:
         Program.from_file(path)  # a broken seed program is an input error, before anything is written
     check_mutator_ready(config)
+    pool = EpisodePool(Backend(config.backend, config.workers, config.scheduler, memory_mb=config.worker_memory_mb))
+    try:
+        weaker = check_reports(pool.sandbox_reports(episode_config_for(config).limits), config.weaker_sandbox)
+        return _run_in(pool, config, founders, weaker, out, resume, quiet, results_root)
+    finally:
+        pool.close()
+
+
+def _run_in(
+    pool: EpisodePool,
+    config: SearchConfig,
+    founders: list[Path],
+    weaker: dict[str, str],
+    out: str | Path | None,
+    resume: str | Path | None,
+    quiet: bool,
+    results_root: str | Path,
+) -> Summary:
+    """The run itself, once its pool's sandbox is known: a new or resumed run directory, the engine."""
+    from evo_aor.engine import Engine
+
     target = Path(out) if out else None
     existed = target is not None and target.exists()
     run_dir = open_run(resume, expected=config) if resume else create_run(config, out, results_root)
     try:
+        if resume and run_dir.config.allow_weaker_sandbox != config.allow_weaker_sandbox:
+            run_dir.update_config(allow_weaker_sandbox=config.allow_weaker_sandbox)  # this machine's choice
+        if weaker:
+            run_dir.db.add_event("sandbox", weaker_text(weaker), **weaker)
         mutator = make_mutator(run_dir)
-        pool = EpisodePool(Backend(config.backend, config.workers, config.scheduler, memory_mb=config.worker_memory_mb))
         view = LiveView(run_dir.log_path, quiet=quiet)
         return Engine(run_dir, mutator, pool, founders, view).run()
     except BaseException:
@@ -102,6 +133,9 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+METAVARS = {"allow_weaker_sandbox": "LAYER[,LAYER]"}
+
+
 def add_config_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ("task",)) -> None:
     """A flag per SearchConfig field but those in `skip`, defaulting to None (unset); other commands
     that start searches (the ablation) share them."""
@@ -115,7 +149,8 @@ def add_config_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ("
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
         else:
             base = next((t for t in get_args(kind) if t is not type(None)), kind)
-            parser.add_argument(flag, type=base, default=None, metavar=field.name.upper())
+            metavar = METAVARS.get(field.name, field.name.upper())
+            parser.add_argument(flag, type=base, default=None, metavar=metavar)
 
 
 def config_from_args(args: argparse.Namespace) -> SearchConfig:
@@ -150,15 +185,14 @@ def main(argv: list[str] | None = None) -> int:
         overrides = {
             k: v
             for k, v in vars(args).items()
-            if k in {f.name for f in fields(SearchConfig)}
-            and v is not None
-            and k not in ("task", "islands_dir", "prompts_dir", "workers", "backend", "scheduler")
+            if k in {f.name for f in fields(SearchConfig)} and v is not None and k not in ("task", *MACHINE_SETTINGS)
         }
         changed = sorted(k for k, v in overrides.items() if getattr(resumed.config, k) != v)
         if changed or args.config:
             dropped = ", ".join(changed) or "--config"
             raise UsageError(f"--resume continues {args.resume} with its own config; drop {dropped}")
-        where = {k: getattr(args, k) for k in ("workers", "backend", "scheduler") if getattr(args, k) is not None}
+        machine = ("workers", "backend", "scheduler", "allow_weaker_sandbox")
+        where = {k: getattr(args, k) for k in machine if getattr(args, k) is not None}
         config = replace(resumed.config, **where)
     else:
         if not args.task:

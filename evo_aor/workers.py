@@ -18,6 +18,8 @@ from pathlib import Path
 
 from evo_aor.episode import EpisodeConfig, run_episode
 from evo_aor.outcome import EpisodeOutcome
+from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, probe_layers
+from evo_aor.sandbox.layers import LAYERS
 from evo_aor.secrets import is_secret_name, scrubbed_environ
 
 BACKENDS = ("loky", "dask", "inline")
@@ -65,6 +67,16 @@ def run_job(job: EpisodeJob, render_threads: int | None = None, memory_mb: int |
             resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     beat = _heartbeat(job.heartbeat)
     return run_episode(job.source, job.task, job.seed, job.config, job.frames_dir, on_step=beat)
+
+
+def probe_sandbox(limits: PolicyLimits) -> dict[str, str]:
+    """Runs in a worker: the jail report of a real policy process started there."""
+    for name in [n for n in os.environ if is_secret_name(n)]:
+        del os.environ[name]
+    try:
+        return probe_layers(limits)
+    except PolicyFailure as failure:
+        return dict.fromkeys(LAYERS, f"unknown: the policy process failed to start ({failure})")
 
 
 HEARTBEAT_EVERY = 10  # steps
@@ -135,6 +147,15 @@ class EpisodePool:
         # loky then waits for the old workers before building new ones: they must be killed, not
         # waited for, or a hung one would hang this too.
         self._executor = self._make_executor(kill_workers=True)
+
+    def sandbox_reports(self, limits: PolicyLimits) -> dict[str, dict[str, str]]:
+        """The jail report of a real policy process started where episodes run: {where: report}."""
+        if self.backend.kind == "inline":
+            return {"this process": probe_sandbox(limits)}
+        return {"the workers": self._executor.submit(probe_sandbox, limits).result(timeout=300)}
+
+    def close(self) -> None:
+        """Nothing to release (workers stay up for the next pool)."""
 
 
 def run_jobs(jobs: Iterable[EpisodeJob], backend: Backend = Backend()) -> Iterator[EpisodeOutcome]:

@@ -138,6 +138,7 @@ def test_an_exception_while_starting_rejects_the_program():
 
 JAIL_PROBE = r"""
 import json, os, socket, sys
+sys.path.insert(0, os.getcwd())  # as `python -m` puts it: the working directory must not become readable
 from evo_aor.sandbox.jail import JailLimits, apply_jail
 report = apply_jail(JailLimits())
 results = {"report": report}
@@ -150,6 +151,8 @@ def attempt(name, action):
 attempt("write_file", lambda: open(sys.argv[1], "w").write("x"))
 attempt("read_home", lambda: os.listdir(os.path.expanduser("~root")))
 attempt("read_parent_environ", lambda: open(f"/proc/{os.getppid()}/environ", "rb").read())
+attempt("read_working_directory", lambda: open("key.txt").read())
+attempt("read_checkout", lambda: open(sys.argv[2]).read())
 attempt("socket", lambda: socket.socket(socket.AF_INET, socket.SOCK_STREAM))
 attempt("unix_socket", lambda: socket.socket(socket.AF_UNIX, socket.SOCK_STREAM))
 attempt("fork", lambda: os.fork() == 0 and os._exit(0))
@@ -162,12 +165,23 @@ print(json.dumps(results))
 
 
 def test_the_os_jail_blocks_files_network_processes_and_signals(tmp_path):
+    from evo_aor.sandbox.client import PACKAGE_PARENT
+    from evo_aor.sandbox.layers import LAYERS
+    from evo_aor.secrets import clean_environment
+
     target = tmp_path / "escaped.txt"
+    (tmp_path / "key.txt").write_text("sk-ant-in-the-working-directory")
+    checkout_file = os.path.join(PACKAGE_PARENT, "pyproject.toml")  # the checkout, not the package
     completed = subprocess.run(
-        [sys.executable, "-c", JAIL_PROBE, str(target)], capture_output=True, text=True, timeout=60
+        [sys.executable, "-c", JAIL_PROBE, str(target), checkout_file],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env=clean_environment(PACKAGE_PARENT),
     )
     results = json.loads(completed.stdout.strip().splitlines()[-1])
-    assert results.pop("report") == {"rlimits": "on", "netns": "on", "landlock": "on", "seccomp": "on"}
+    assert results.pop("report") == dict.fromkeys(LAYERS, "on")
     assert results.pop("thread") == "allowed"  # numpy and cv2 may use threads
     assert all(value != "allowed" for value in results.values()), results
     assert not target.exists()

@@ -1,8 +1,11 @@
 """The runner's handle on a jailed policy process: spawn, start an episode, step it, kill it.
 
-Every wait has a deadline. A policy that hangs (in its module body, `__init__`, `reset` or a step) is
-SIGKILLed when the deadline passes; one that dies is reported with its signal or exit code and the
-last line of its stderr log. Nothing the process sends is trusted beyond JSON with a size cap.
+Every wait has a deadline. Before a program is sent, the process's jail report must show every
+sandbox layer on, but those the limits accept as missing (`PolicyLimits.weaker_sandbox`); otherwise
+the episode fails as `sandbox` and the program never runs. A policy that hangs (in its module body,
+`__init__`, `reset` or a step) is SIGKILLed when the deadline passes; one that dies is reported with
+its signal or exit code and the last line of its stderr log. Nothing the process sends is trusted
+beyond JSON with a size cap.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 
 from evo_aor.sandbox import protocol
 from evo_aor.sandbox.jail import JailLimits
+from evo_aor.sandbox.layers import missing_layers, refusal
 from evo_aor.secrets import clean_environment
 
 PACKAGE_PARENT = str(Path(__file__).resolve().parents[2])
@@ -38,10 +42,12 @@ class PolicyLimits:
     step_hard_limit_s: float = 2.0  # hard: the process is killed and the episode fails
     load_limit_s: float = 30.0  # start-up, module body, instantiation and resets
     jail: JailLimits = field(default_factory=JailLimits)
+    weaker_sandbox: tuple[str, ...] = ()  # layers the user accepts as missing (none: all required)
 
 
 class PolicyFailure(RuntimeError):
-    """The policy process can no longer act: `kind` is timeout, crash or protocol; str is one line."""
+    """The policy process can no longer act: `kind` is timeout, crash, protocol, rejected or
+    sandbox; str is one line."""
 
     def __init__(self, kind: str, reason: str):
         super().__init__(reason)
@@ -80,6 +86,7 @@ class PolicyProcess:
             stdout=subprocess.DEVNULL,
             stderr=self._log,
             env=clean_environment(PACKAGE_PARENT),
+            cwd="/",  # nothing to find in a relative path
             start_new_session=True,  # its own process group, so a kill reaches anything it started
         )
         os.close(to_child_r)
@@ -87,16 +94,36 @@ class PolicyProcess:
         self.jail_report: dict[str, str] = {}
         self.printed = ""
         self._closed = False
+        self._greeted = False
 
     # -- episode -----------------------------------------------------------------------------
+
+    def layers(self, deadline: float | None = None) -> dict[str, str]:
+        """The jail report of this process ({layer: "on" | "off" | "unavailable: why"}), once it has
+        jailed itself. Raises PolicyFailure."""
+        if not self._greeted:
+            deadline = deadline if deadline is not None else time.monotonic() + self.limits.load_limit_s
+            hello = self._receive(deadline, "starting the policy process")
+            if hello["type"] != "hello":
+                raise self._violation(f"expected hello, got {hello['type']!r}")
+            report = hello.get("jail")
+            report = report if isinstance(report, dict) else {}
+            self.jail_report = {str(k)[:32]: str(v)[:300] for k, v in report.items()}
+            self._greeted = True
+        return self.jail_report
+
+    def weaker_layers(self) -> dict[str, str]:
+        """The layers missing in this process that the limits accept, {layer: status}."""
+        return {k: v for k, v in missing_layers(self.jail_report).items() if k in self.limits.weaker_sandbox}
 
     def start(self, source: str, seed: int, camera: dict, dt: float) -> str:
         """Load the program and run its resets; returns the initial phase. Raises PolicyFailure."""
         deadline = time.monotonic() + self.limits.load_limit_s
-        hello = self._receive(deadline, "starting the policy process")
-        if hello["type"] != "hello":
-            raise self._violation(f"expected hello, got {hello['type']!r}")
-        self.jail_report = hello.get("jail", {})
+        missing = missing_layers(self.layers(deadline))
+        refused = {k: v for k, v in missing.items() if k not in self.limits.weaker_sandbox}
+        if refused:
+            self.kill()
+            raise PolicyFailure("sandbox", refusal(refused))
         self._send({"type": "init", "source": source, "seed": seed, "camera": camera, "dt": dt})
         reply = self._receive(deadline, "loading the program (module body, __init__ and reset)")
         if reply["type"] == "failed":
@@ -211,6 +238,16 @@ class PolicyProcess:
             return ""
         fatal = [line for line in lines if "Fatal Python error" in line or "Error" in line]
         return (fatal[0] if fatal else lines[-1] if lines else "").strip()[:200]
+
+
+def probe_layers(limits: PolicyLimits = PolicyLimits()) -> dict[str, str]:
+    """Start a policy process, read the jail report it sends once jailed, and end it: which sandbox
+    layers this machine gives a program. Raises PolicyFailure if the process does not get that far."""
+    policy = PolicyProcess(limits)
+    try:
+        return policy.layers()
+    finally:
+        policy.kill()
 
 
 def _is_number(value) -> bool:

@@ -23,7 +23,7 @@ import evo_aor.vision  # noqa: F401  (imported before the jail closes)
 from evo_aor.camera import Camera
 from evo_aor.observation import Observation
 from evo_aor.sandbox import protocol
-from evo_aor.sandbox.jail import JailLimits, apply_jail
+from evo_aor.sandbox.jail import JailLimits, apply_jail, die_with_parent
 from evo_aor.sandbox.restricted import PrintSink, load_program
 
 MAX_FEATURE_CHARS = 8_000
@@ -34,6 +34,7 @@ MAX_PHASE_CHARS = 64
 def main(argv: list[str]) -> int:
     in_fd, out_fd = int(argv[1]), int(argv[2])
     limits = JailLimits(**json.loads(argv[3]))
+    die_with_parent()
     faulthandler.enable()  # a native crash leaves its stack in the stderr log
     cv2.setNumThreads(1)
     report = apply_jail(limits)
@@ -103,7 +104,7 @@ class _Episode:
             eef_pos=np.asarray(message["eef_pos"], dtype=float),
             eef_quat=np.asarray(message["eef_quat"], dtype=float),
             gripper_qpos=np.asarray(message["gripper_qpos"], dtype=float),
-            camera=self.camera,
+            camera=Camera.from_dict(self.init["camera"]),  # a fresh copy: a program edits only its own
             fetch_frame=self.fetch_frame,
         )
         self.frame_wait = 0.0
