@@ -601,13 +601,11 @@ class Engine:
     def _submit(self, program_id: int, split: str, seed: int, attempt: int) -> None:
         source = self.run_dir.program_path(program_id).read_text()
         episode = RunningEpisode(program_id, split, seed, time.monotonic(), attempt, next(self.serials))
-        heartbeat = self._heartbeat(episode)
-        heartbeat.unlink(missing_ok=True)  # its clock starts when a worker picks the job up
         config, frames = self.episode_config, None
         if split == EVIDENCE:  # key frames and the per-step trace, for the mutator's prompt
             config = replace(config, record_trace=True)
-            frames = str(program_frames_dir(self.run_dir.path, program_id))
-        job = EpisodeJob(source, self.config.task, seed, config, frames, heartbeat=str(heartbeat))
+            frames = str(program_frames_dir(self.run_dir.path, program_id))  # the pool writes them here
+        job = EpisodeJob(source, self.config.task, seed, config, frames)
         self.running[self.pool.submit(job)] = episode
 
     def _on_evidence(self, episode: RunningEpisode, outcome: EpisodeOutcome) -> None:
@@ -628,7 +626,6 @@ class Engine:
 
     def _on_episode(self, future: Future) -> None:
         episode = self.running.pop(future)
-        self._heartbeat(episode).unlink(missing_ok=True)
         try:
             outcome: EpisodeOutcome = future.result()
         except Exception as error:  # the worker died (or the pool was restarted under it)
@@ -664,30 +661,22 @@ class Engine:
             self._save_state()
 
     def _watchdog(self) -> None:
-        """A worker whose episode has not beaten its heartbeat for `watchdog_s` is hung: the pool is
-        killed and replaced, that episode fails as `timeout`, and every other running one is re-run."""
+        """A job the pool has heard nothing from for `watchdog_s` is hung: its worker is killed and
+        replaced, that episode fails as `timeout`, and every other episode lost with it is re-run."""
         limit = self.config.watchdog_s or max(300.0, self.config.policy_load_limit_s + 60.0)
-        now = time.time()
-        overdue = [f for f, r in self.running.items() if _silent_for(self._heartbeat(r), now) > limit]
+        overdue = [future for future in self.running if self.pool.silent_for(future) > limit]
         if not overdue:
             return
         self.db.add_event("watchdog", f"{len(overdue)} episode(s) silent for over {limit:.0f} s; restarting workers")
-        self.pool.restart()
-        for future in list(self.running):
-            if future in overdue:
-                continue
-            episode = self.running.pop(future)  # killed with the pool: run again, nothing lost
-            self._submit(episode.program_id, episode.split, episode.seed, episode.attempt)
+        for future in self.pool.restart(overdue):
+            episode = self.running.pop(future, None)  # killed with the hung one: run again, nothing lost
+            if episode is not None:
+                self._submit(episode.program_id, episode.split, episode.seed, episode.attempt)
         for future in overdue:
             episode = self.running.pop(future)
-            self._heartbeat(episode).unlink(missing_ok=True)
             failed: Future = Future()
             failed.set_result(_lost_episode(self.config.task, episode.seed, "worker hung; killed", "timeout"))
             self.running[failed] = episode
-
-    def _heartbeat(self, episode: RunningEpisode) -> Path:
-        name = f"{episode.program_id}-{episode.split}-{episode.seed}-{episode.serial}"
-        return self.run_dir.path / "heartbeats" / name
 
     # == stage transitions and decisions ======================================================================
 
@@ -1178,14 +1167,6 @@ def _priority(candidate: Candidate) -> tuple[int, int]:
     """Founders, then finals, then children, oldest first: finish what was started."""
     order = {"founder": 0, "final": 1, "child": 2}[candidate.role]
     return (order, candidate.program_id)
-
-
-def _silent_for(heartbeat: Path, now: float) -> float:
-    """Seconds since a running episode's worker last touched its heartbeat (0 if not started yet)."""
-    try:
-        return now - heartbeat.stat().st_mtime
-    except FileNotFoundError:
-        return 0.0
 
 
 def _seed_result(outcome: EpisodeOutcome) -> SeedResult:

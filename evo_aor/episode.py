@@ -22,7 +22,7 @@ from evo_aor.config import SearchConfig
 from evo_aor.diagnostics import classify_failure, detect_oscillation
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.rundir import key_frame_file_name, seed_frames_dir
+from evo_aor.rundir import key_frame_file_name, save_key_frames, seed_frames_dir
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, PolicyProcess
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
 
@@ -92,13 +92,18 @@ def run_episode(
     config: EpisodeConfig = EpisodeConfig(),
     frames_dir: str | Path | None = None,
     on_step: Callable[[StepView], None] | None = None,
+    keep_frames: bool = False,
 ) -> EpisodeOutcome:
-    """Run `program` on `task` from `seed`; frames are saved under `frames_dir` only when given, and
-    `on_step` (if given) is called after every control step."""
+    """Run `program` on `task` from `seed`; key frames are saved under `frames_dir` when given, or
+    with `keep_frames` returned as PNG bytes in `outcome.frame_png` (a worker's way: the caller
+    writes them with `rundir.save_key_frames`). `on_step` (if given) is called after every step."""
     program = program if isinstance(program, Program) else Program(program)
     task = get_task(task) if isinstance(task, str) else task
-    runner = _EpisodeRunner(program, task, int(seed), config, Path(frames_dir) if frames_dir else None, on_step)
-    return runner.run()
+    runner = _EpisodeRunner(program, task, int(seed), config, keep_frames or frames_dir is not None, on_step)
+    outcome = runner.run()
+    if frames_dir is not None:
+        save_key_frames(outcome, frames_dir)
+    return outcome
 
 
 class _EpisodeRunner:
@@ -108,12 +113,12 @@ class _EpisodeRunner:
         task: Task,
         seed: int,
         config: EpisodeConfig,
-        frames_dir: Path | None,
+        keep_frames: bool,
         on_step: Callable[[StepView], None] | None = None,
     ):
         self.program, self.task, self.seed, self.config = program, task, seed, config
         self.on_step = on_step
-        self.frames_dir = seed_frames_dir(frames_dir, seed) if frames_dir else None
+        self.frames_dir = seed_frames_dir(Path(), seed) if keep_frames else None  # relative
         self.sim = simulation_for(task, config.image_size)
         self.outcome = EpisodeOutcome(task=task.name, seed=seed, program_hash=program.code_hash, worker_pid=os.getpid())
         self.trace: list[dict] | None = [] if config.record_trace else None
@@ -274,13 +279,14 @@ class _EpisodeRunner:
     def _key_frame(self, step: int, phase: str, why: str, features: dict | None, state: SimState) -> None:
         if self.frames_dir is None:
             return
-        self.frames_dir.mkdir(parents=True, exist_ok=True)
         files = {}
         for camera in (AGENT_CAMERA, SIDE_CAMERA):
             rgb = self._agent_frame()[0] if camera == AGENT_CAMERA else self.sim.render(camera)[0]
-            path = self.frames_dir / key_frame_file_name(step, why, phase, camera)
-            cv2.imwrite(str(path), np.ascontiguousarray(rgb[:, :, ::-1]))
-            files[camera] = str(path)
+            relative = str(self.frames_dir / key_frame_file_name(step, why, phase, camera))
+            encoded, png = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
+            if encoded:
+                self.outcome.frame_png[relative] = png.tobytes()
+                files[camera] = relative
         estimated = {name: _position(features, f"{name}_pos") for name in state.object_positions}
         self.outcome.key_frames.append(
             {

@@ -44,9 +44,13 @@ class EpisodeOutcome:
     weaker_sandbox: dict = field(default_factory=dict)  # layers missing by the user's choice: {layer: status}
     worker_pid: int = 0  # the process that ran the simulator
     trace: list[dict] | None = None  # per step: phase, action, features, eef (only if recorded)
+    # Key frames as PNG bytes by path relative to the frames folder, until `rundir.save_key_frames`
+    # writes them on the machine that asked for them (a worker's disk may be another machine's).
+    frame_png: dict[str, bytes] = field(default_factory=dict)
 
     def to_dict(self, include_trace: bool = False) -> dict:
         data = asdict(self)
+        data.pop("frame_png")
         if not include_trace:
             data.pop("trace")
         return data

@@ -39,6 +39,18 @@ def key_frame_file_name(step: int, why: str, phase: str, camera: str) -> str:
     return f"{step:04d}_{why}_{slug}_{camera}.png"
 
 
+def save_key_frames(outcome, frames_dir: str | Path) -> None:
+    """Write the key frames an episode brought back as PNG bytes under `frames_dir` (one `seed<N>`
+    folder), point its key-frame records at the files, and drop the bytes."""
+    for relative, data in outcome.frame_png.items():
+        path = Path(frames_dir) / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    for frame in outcome.key_frames:
+        frame["files"] = {camera: str(Path(frames_dir) / name) for camera, name in frame["files"].items()}
+    outcome.frame_png = {}
+
+
 def parse_key_frame_file_name(name: str) -> tuple[int, str, str, str]:
     """(step, why, phase slug, camera) from a name made by `key_frame_file_name`."""
     stem, camera = Path(name).stem.rsplit("_", 1)

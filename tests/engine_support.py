@@ -75,8 +75,9 @@ class ScriptedMutator:
         self.feedbacks.append((child, parent))
 
 
-def run_engine(config: SearchConfig, mutator, out, status_every_s: float = 10.0):
-    """Run the real engine with `mutator` on real workers; returns (summary, Run tables)."""
+def run_engine(config: SearchConfig, mutator, out, status_every_s: float = 10.0, backend=None):
+    """Run the real engine with `mutator` on real workers (loky unless `backend` says otherwise);
+    returns (summary, Run tables)."""
     from evo_aor.engine import Engine
     from evo_aor.live import LiveView
     from evo_aor.paths import seed_program_files
@@ -88,8 +89,11 @@ def run_engine(config: SearchConfig, mutator, out, status_every_s: float = 10.0)
     try:
         founders = seed_program_files(config.task, config.islands_dir)
         view = LiveView(run_dir.log_path, interval_s=status_every_s, quiet=True)
-        pool = EpisodePool(Backend(workers=config.workers, memory_mb=config.worker_memory_mb))
-        summary = Engine(run_dir, mutator, pool, founders, view).run()
+        pool = EpisodePool(backend or Backend(workers=config.workers, memory_mb=config.worker_memory_mb))
+        try:
+            summary = Engine(run_dir, mutator, pool, founders, view).run()
+        finally:
+            pool.close()
     finally:
         run_dir.close()
     return summary, load(out)
