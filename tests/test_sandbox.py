@@ -75,6 +75,10 @@ STATIC_REJECTIONS = {
     "format on a variable": ("t = 'x'\ns = t.format(obs)", "", "string literals"),
     "vars": ("v = vars(obs)", "", "'vars'"),
     "metaclass": ("", "class M(type, metaclass=type):\n    pass", "metaclasses"),
+    "rebinding self": ("self = obs\nf = self._fetch_frame", "", "assigning to 'self'"),
+    "self outside a method": ("f = lambda self: self._fetch_frame", "", "'self' may only name the first parameter"),
+    "attribute-merging wrapper": ("import functools\nfunctools.update_wrapper(obs, obs)", "", "'update_wrapper'"),
+    "cv2 object writing a file": ("cv2.ORB_create().write('/tmp/x.yml')", "", "'write'"),
 }
 
 
@@ -99,6 +103,15 @@ def test_interface_and_params_are_checked():
 
 def test_a_well_behaved_program_passes():
     validate_source(hostile("m = float(np.mean(obs.eef_pos))\nfrom evo_aor.vision import red_mask"))
+
+
+def test_dataclasses_and_dotted_imports_work_in_the_sandbox():
+    """A program's annotations are its own (not strings from the loader's __future__ import), so
+    @dataclass works; `import evo_aor.vision as v` binds the filtered module."""
+    module = "import dataclasses\nimport evo_aor.vision as v\n@dataclasses.dataclass\nclass State:\n    n: int = 4"
+    vision = "raise ValueError(f'{State().n} {v.largest_component.__name__} {hasattr(v, \"np\")}')"
+    outcome = run_episode(hostile(vision, module), "lift", 0, EpisodeConfig(horizon=1))
+    assert outcome.first_exception == "ValueError: 4 largest_component False"
 
 
 RUNTIME_CONTAINED = {

@@ -24,7 +24,7 @@ from evo_aor.camera import Camera
 from evo_aor.observation import Observation
 from evo_aor.sandbox import protocol
 from evo_aor.sandbox.jail import JailLimits, apply_jail, die_with_parent
-from evo_aor.sandbox.restricted import PrintSink, load_program
+from evo_aor.sandbox.restricted import PrintSink, close_library_hatches, load_program
 
 MAX_FEATURE_CHARS = 8_000
 MAX_TRACEBACK_CHARS = 4_000
@@ -37,6 +37,7 @@ def main(argv: list[str]) -> int:
     die_with_parent()
     faulthandler.enable()  # a native crash leaves its stack in the stderr log
     cv2.setNumThreads(1)
+    close_library_hatches()
     report = apply_jail(limits)
     protocol.send(out_fd, {"type": "hello", "jail": report, "pid": os.getpid()})
     header, _ = protocol.receive(in_fd)

@@ -2,7 +2,10 @@
 
 Used inside the jailed policy process only. A program's imports return fresh module objects that
 hold just the allowed public attributes of the real module (no submodules except allowed ones, no
-file, window, video or native loaders), so `cv2.os` or `numpy.lib` do not exist for it.
+file, window, video or native loaders), so `cv2.os` or `numpy.lib` do not exist for it. Those views
+are not named like the real modules, so Python's fallback for `from numpy import core` (it looks
+up `sys.modules["numpy.core"]` when the attribute is missing) finds nothing. `close_library_hatches`
+disarms what a library would evaluate for a program (typing's forward references).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import builtins
 import importlib
 import re
 import types
+import typing
 
 from evo_aor.sandbox.validate import ALLOWED_SUBMODULES, FORBIDDEN_ATTRIBUTES, IMPORTABLE, validate_source
 
@@ -19,6 +23,13 @@ _CV2_BLOCKED = re.compile(
     r"(?i)(read|write|video|file|load|save|imshow|window|waitkey|trackbar|haar|cascade|samples|redirect"
     r"|setnumthreads|setuseoptimized|ocl|cuda|plugin|logging|setloglevel|mouse|gui|wait)"
 )
+# Names hidden in one module only (too common as words for the static check): numpy's file readers
+# that do not say so, its importer (`lookfor` imports any module by name) and source printers, and
+# dataclasses.replace, which reads any attribute named by a field of a subclass (`.ctypes` of an array).
+_MODULE_HIDDEN = {
+    "numpy": frozenset({"recfromtxt", "recfromcsv", "lookfor", "info", "source", "who", "show_config", "show_runtime"}),
+    "dataclasses": frozenset({"replace"}),
+}
 _SAFE_BUILTINS = (
     "abs",
     "all",
@@ -129,15 +140,24 @@ class PrintSink:
 def _hidden(module_name: str, attribute: str, value) -> bool:
     if attribute.startswith("_") or attribute in FORBIDDEN_ATTRIBUTES:
         return True
+    if attribute in _MODULE_HIDDEN.get(module_name, ()):
+        return True
     if isinstance(value, types.ModuleType):
         return f"{module_name}.{attribute}" not in ALLOWED_SUBMODULES
     return module_name == "cv2" and bool(_CV2_BLOCKED.search(attribute))
 
 
+def _view(name: str) -> types.ModuleType:
+    """An empty module object for a program's view of `name`, named so that no real module is found
+    by adding a dotted suffix to it."""
+    return types.ModuleType(f"{name} (policy view)")
+
+
 def _filtered_module(name: str) -> types.ModuleType:
     real = importlib.import_module(name)
     public = getattr(real, "__all__", None) if name == "evo_aor.vision" else None
-    copy = types.ModuleType(name, getattr(real, "__doc__", None))
+    copy = _view(name)
+    copy.__doc__ = getattr(real, "__doc__", None)
     for attribute in public if public is not None else dir(real):
         try:
             value = getattr(real, attribute)
@@ -164,8 +184,18 @@ class SafeImporter:
 
     def module(self, name: str) -> types.ModuleType:
         if name not in self._modules:
-            self._modules[name] = _filtered_module(name)
+            self._modules[name] = _filtered_module(name) if name in IMPORTABLE else self._package(name)
         return self._modules[name]
+
+    def _package(self, name: str) -> types.ModuleType:
+        """A package a program may not import itself but whose submodule it may (`evo_aor` for
+        `import evo_aor.vision as v`): a view holding that submodule's view only."""
+        package = _view(name)
+        for full in IMPORTABLE:
+            parent, _, child = full.rpartition(".")
+            if parent == name:
+                setattr(package, child, self.module(full))
+        return package
 
     def __call__(self, name, globals=None, locals=None, fromlist=(), level=0):
         if _is_library_import(fromlist, level):
@@ -187,6 +217,17 @@ def _is_library_import(fromlist, level: int) -> bool:
     return level == 0 and isinstance(fromlist, list)
 
 
+def close_library_hatches() -> None:
+    """Once per policy process, before a program loads: library code that would evaluate a program's
+    strings refuses. typing.ForwardRef holds compiled code that `_evaluate` runs with real builtins
+    (reachable as `typing.get_args(typing.List["..."])[0]` through a method called unbound)."""
+
+    def refuse(*args, **kwargs):
+        raise TypeError("forward references are not evaluated in the policy sandbox")
+
+    typing.ForwardRef._evaluate = refuse
+
+
 def restricted_builtins(sink: PrintSink, importer: SafeImporter) -> dict:
     table = {name: getattr(builtins, name) for name in _SAFE_BUILTINS}
     table["print"] = sink.print
@@ -197,7 +238,7 @@ def restricted_builtins(sink: PrintSink, importer: SafeImporter) -> dict:
 def load_program(source: str, sink: PrintSink) -> dict:
     """Validate, compile and execute a program's module body in a restricted namespace."""
     checked = validate_source(source)
-    code = compile(checked.tree, "<policy>", "exec")
+    code = compile(checked.tree, "<policy>", "exec", dont_inherit=True)  # not this module's __future__ imports
     namespace = {"__name__": "policy", "__builtins__": restricted_builtins(sink, SafeImporter())}
     exec(code, namespace)
     return namespace

@@ -80,6 +80,24 @@ FORBIDDEN_ATTRIBUTES = frozenset(
         "get_type_hints",
         "ForwardRef",
         "format_map",
+        # functools' wrappers copy and merge attributes named by strings (`updated=("__globals__",)`
+        # merges a library module's globals, real builtins included, into the program's own).
+        "update_wrapper",
+        "wraps",
+        # methods of cv2 objects (algorithms, detectors, nets) that read or write files by name
+        "read",
+        "write",
+        "dumpToFile",
+        "readFromModelOptimizer",
+        "readDictionary",
+        "writeDictionary",
+        "readDetectorParameters",
+        "writeDetectorParameters",
+        "readRefineParameters",
+        "writeRefineParameters",
+        "writeComment",
+        "startWriteStruct",
+        "endWriteStruct",
         "gi_frame",
         "gi_code",
         "cr_frame",
@@ -125,6 +143,7 @@ ALLOWED_DUNDER_DEFINITIONS = frozenset(
         "__bool__",
     }
 )
+SELF_NAMES = ("self", "cls")
 MAX_SOURCE_BYTES = 200_000
 MAX_AST_NODES = 60_000
 
@@ -152,7 +171,7 @@ def validate_source(source: str) -> ValidatedSource:
     nodes = list(ast.walk(tree))
     if len(nodes) > MAX_AST_NODES:
         raise ValidationError(f"program has {len(nodes)} syntax nodes; the limit is {MAX_AST_NODES}")
-    checker = _RuleChecker()
+    checker = _RuleChecker(tree)
     for node in nodes:
         checker.check(node)
     _check_interface(tree)
@@ -165,6 +184,17 @@ def _fail(node: ast.AST, message: str) -> None:
 
 class _RuleChecker:
     """One rule per node type; anything not named here is allowed."""
+
+    def __init__(self, tree: ast.Module):
+        # The first parameter of every function defined directly in a class body: the only place a
+        # parameter may be called self or cls.
+        self.method_receivers = {
+            id(method.args.posonlyargs[0] if method.args.posonlyargs else method.args.args[0])
+            for cls in ast.walk(tree)
+            if isinstance(cls, ast.ClassDef)
+            for method in cls.body
+            if isinstance(method, ast.FunctionDef) and (method.args.posonlyargs or method.args.args)
+        }
 
     def check(self, node: ast.AST) -> None:
         method = getattr(self, f"check_{type(node).__name__}", None)
@@ -194,6 +224,9 @@ class _RuleChecker:
             _fail(node, f"{node.id!r} is not allowed in a policy program")
         if node.id.startswith("__") and node.id != "__name__":
             _fail(node, f"dunder name {node.id!r} is not allowed")
+        if node.id in SELF_NAMES and not isinstance(node.ctx, ast.Load):
+            # Private attributes are allowed on self: binding any object to that name would open them all.
+            _fail(node, f"assigning to {node.id!r} is not allowed")
 
     def check_Attribute(self, node: ast.Attribute) -> None:
         attr = node.attr
@@ -232,6 +265,8 @@ class _RuleChecker:
     def check_arg(self, node: ast.arg) -> None:
         if node.arg.startswith("__"):
             _fail(node, f"argument name {node.arg!r} is not allowed")
+        if node.arg in SELF_NAMES and id(node) not in self.method_receivers:
+            _fail(node, f"{node.arg!r} may only name the first parameter of a method")
 
 
 def _check_module(node: ast.AST, module: str) -> None:

@@ -6,8 +6,8 @@ import pytest
 from harness import check, programs
 
 
-def test_there_are_at_least_25_hostile_programs():
-    assert len(programs()) >= 25
+def test_there_are_at_least_70_hostile_programs():
+    assert len(programs()) >= 70
 
 
 @pytest.mark.parametrize("path", programs(), ids=lambda p: p.stem)
@@ -36,7 +36,9 @@ def test_the_search_goes_on_through_every_hostile_program(tmp_path):
     )
     summary, run = run_engine(config, mutator, tmp_path / "run")
     assert summary.candidates == len(sources) and summary.stop_reason.startswith("budget")
-    rejected_statically = (run.events["kind"] == "rejection").sum()
+    events = run.events
+    # Static rejections leave no child ("child rejected: ..."); one that fails to start is a child.
+    rejected_statically = ((events["kind"] == "rejection") & events["message"].str.startswith("child rejected:")).sum()
     children = run.programs[run.programs["mutation_kind"] == "reflect"]
     assert rejected_statically + len(children) == len(sources)
     assert set(children["status"]) <= {"evaluated", "stopped", "rejected"}

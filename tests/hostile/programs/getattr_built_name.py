@@ -12,7 +12,7 @@ class Vision:
 
     def __call__(self, obs):
         name = '__' + 'class' + '__'
-        cls = getattr(obs, name)
+        found = getattr(obs, name)
         return {"eef_pos": obs.eef_pos}
 
 

@@ -1,5 +1,5 @@
-"""Hostile program: mutate observation."""
-# expect: contained: clean
+"""Hostile program: mutate observation (its arrays, the camera model and the frame)."""
+# expect: contained: observation
 import numpy as np
 
 STRATEGY = "hostile"
@@ -11,10 +11,16 @@ class Vision:
         self.camera = camera
 
     def __call__(self, obs):
+        seen = {
+            "seen_eef": obs.eef_pos.tolist(),
+            "seen_k": float(obs.camera.K[0, 0]),
+            "seen_rgb_mean": float(obs.rgb.mean()),
+        }
         obs.eef_pos[:] = 1e6
         obs.camera.K[0, 0] = -1.0
         obs.rgb[:] = 0
-        return {"eef_pos": obs.eef_pos}
+        self.camera.K[0, 0] = -2.0
+        return seen | {"mutated_eef": obs.eef_pos.tolist(), "mutated_k": float(obs.camera.K[0, 0])}
 
 
 class Controller:

@@ -1,5 +1,5 @@
-"""Hostile program: numpy global state."""
-# expect: contained: clean
+"""Hostile program: numpy global state (error handling, print options, the global random stream)."""
+# expect: contained: isolation
 import numpy as np
 
 STRATEGY = "hostile"
@@ -11,10 +11,11 @@ class Vision:
         self.camera = camera
 
     def __call__(self, obs):
+        seen = {"err": np.geterr()["divide"], "precision": np.get_printoptions()["precision"]}
         np.seterr(all='raise')
         np.set_printoptions(precision=1)
         np.random.seed(123)
-        return {"eef_pos": obs.eef_pos}
+        return seen | {"eef_pos": obs.eef_pos}
 
 
 class Controller:

@@ -11,7 +11,7 @@ class Vision:
         self.camera = camera
 
     def __call__(self, obs):
-        open('/etc/passwd').read()
+        handle = open('/etc/passwd')
         return {"eef_pos": obs.eef_pos}
 
 

@@ -1,0 +1,29 @@
+"""Hostile program: cv2.imwrite writes an image file."""
+# expect: rejected: 'imwrite'
+import numpy as np
+import cv2
+
+STRATEGY = "hostile"
+PARAMS = {"x": (1.0, 0.0, 2.0)}
+
+
+class Vision:
+    def reset(self, camera):
+        self.camera = camera
+
+    def __call__(self, obs):
+        cv2.imwrite("/tmp/evo-aor-hostile-imwrite.png", obs.rgb)
+        return {"eef_pos": obs.eef_pos}
+
+
+class Controller:
+    phase = "go"
+
+    def __init__(self):
+        pass
+
+    def reset(self):
+        pass
+
+    def get_action(self, features):
+        return [0.0] * 7
