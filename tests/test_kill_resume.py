@@ -1,4 +1,5 @@
-"""Ten SIGKILLs at random moments, each followed by a resume: nothing lost, nothing twice, exact
+"""Ten SIGKILLs at random moments of a run (each after the launch it kills has made progress of its
+own), each followed by a resume: exactly ten kills and ten resumes, nothing lost, nothing twice, exact
 budgets, and (one worker, replayed LLM replies: a deterministic run) the same best program as an
 uninterrupted run. Slow (about three minutes): `python -m pytest -m slow tests/test_kill_resume.py`."""
 
@@ -83,6 +84,36 @@ def best_hash(run) -> str:
     return hashes[winner]
 
 
+KILLS = 10
+
+
+def progress(run) -> int:
+    """Evaluations and LLM calls recorded so far (0 before the database exists)."""
+    if not (run / "run.sqlite").exists():
+        return 0
+    return table(run, "SELECT (SELECT COUNT(*) FROM evaluations) + (SELECT COUNT(*) FROM calls)")[0][0]
+
+
+def engine_starts(run) -> int:
+    """How many times an engine has started on this run: the first start, then each resume."""
+    if not (run / "run.sqlite").exists():
+        return 0
+    return table(run, "SELECT COUNT(*) FROM events WHERE kind IN ('start', 'resume')")[0][0]
+
+
+def wait_until(run, process, starts: int, beyond: int, timeout_s: float = 180) -> None:
+    """Until the run's engine has started `starts` times and recorded more than `beyond` results."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and process.poll() is None:
+        try:
+            if engine_starts(run) == starts and progress(run) > beyond:
+                return
+        except sqlite3.OperationalError:  # the database is being created or written
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"no progress within {timeout_s:g} s (search exit code {process.poll()})")
+
+
 def test_ten_kills_and_resumes_match_an_uninterrupted_replay(recorded, tmp_path):
     replay = config(llm=f"replay:{recorded}")
     straight = tmp_path / "straight"
@@ -93,28 +124,37 @@ def test_ten_kills_and_resumes_match_an_uninterrupted_replay(recorded, tmp_path)
     killed = tmp_path / "killed"
     rng = random.Random(7)
     args = ["lift", "--config", str(settings), "--out", str(killed)]
-    for _ in range(10):
+    kills = 0
+    for launch in range(KILLS):
         process = subprocess.Popen(
             [sys.executable, "-m", "evo_aor.search", *args, "--quiet"],
             start_new_session=True,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        time.sleep(rng.uniform(2.5, 7.0))
-        if process.poll() is None:
+        try:
+            # Each kill lands mid-run: once this launch's engine has started (or resumed) and made
+            # progress of its own, at a random moment after that.
+            before = progress(killed)
+            wait_until(killed, process, starts=launch + 1, beyond=before)
+            time.sleep(rng.uniform(0.0, 3.0))
+            assert process.poll() is None, f"launch {launch + 1} finished before its kill: the run is too short"
             os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
+            kills += 1
+        finally:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait(timeout=60)
         args = ["--resume", str(killed)]
-        finished = "SELECT COUNT(*) FROM events WHERE kind = 'budget'"
-        if (killed / "run.sqlite").exists() and table(killed, finished)[0][0]:
-            break  # it finished before this kill landed
     final = subprocess.run(
         [sys.executable, "-m", "evo_aor.search", *args, "--quiet"], capture_output=True, text=True, timeout=600
     )
     assert final.returncode == 0, final.stderr
 
+    assert kills == KILLS
     resumes = table(killed, "SELECT COUNT(*) FROM events WHERE kind = 'resume'")[0][0]
-    assert resumes >= 5  # most kills landed mid-run
+    assert resumes == KILLS  # every kill was followed by a resume (the last one is the final run)
+    assert table(killed, "SELECT COUNT(*) FROM events WHERE kind = 'budget'")[0][0] == 1
     evaluations = table(killed, "SELECT program_id, split, seed FROM evaluations")
     assert len(evaluations) == len(set(evaluations))
     children = table(

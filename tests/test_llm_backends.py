@@ -307,7 +307,7 @@ def test_calls_in_flight_are_bounded(messages_server: MessagesServer):
     for thread in threads:
         thread.start()
     for thread in threads:
-        thread.join()
+        thread.join(timeout=60)
     assert len(replies) == 5
     assert all(reply.ok and reply.attempts == 1 for reply in replies)
     assert messages_server.max_in_flight == 2
@@ -351,8 +351,8 @@ def test_inbox_writes_the_request_folder_and_reads_the_reply(tmp_path, capsys):
     inbox = tmp_path / "inbox"
     text = json.dumps(GOOD)
     agent = answer_when_asked(inbox / "1", text, first=text[: len(text) // 2])  # half-written first
-    reply = InboxBackend(inbox, poll_s=0.02).complete(request)
-    agent.join()
+    reply = InboxBackend(inbox, poll_s=0.02, timeout_s=30).complete(request)
+    agent.join(timeout=30)
 
     folder = inbox / "1"
     assert reply.ok
@@ -377,8 +377,8 @@ def test_inbox_numbering_continues_after_existing_folders(tmp_path):
         (inbox / str(number)).mkdir(parents=True)
         (inbox / str(number) / "prompt.md").write_text("an older request")
     agent = answer_when_asked(inbox / "8", json.dumps(GOOD))
-    reply = InboxBackend(inbox, poll_s=0.02).complete(simple_request())
-    agent.join()
+    reply = InboxBackend(inbox, poll_s=0.02, timeout_s=30).complete(simple_request())
+    agent.join(timeout=30)
     assert reply.tool_input == GOOD
     assert not (inbox / "8" / "parent.py").exists()
 
@@ -393,15 +393,15 @@ def test_inbox_resume_picks_up_an_answer_written_while_the_search_was_down(tmp_p
     assert resumed.complete(simple_request()).tool_input == GOOD  # same prompt: folder 1 is taken over
     agent = answer_when_asked(inbox / "2", json.dumps(OTHER))
     assert resumed.complete(simple_request()).tool_input == OTHER  # later requests get new folders
-    agent.join()
+    agent.join(timeout=30)
 
 
 def test_inbox_reply_that_fails_the_schema_is_returned_with_the_error(tmp_path):
     inbox = tmp_path / "inbox"
     bad = {**GOOD, "confidence": 2}
     agent = answer_when_asked(inbox / "1", json.dumps(bad))
-    reply = InboxBackend(inbox, poll_s=0.02).complete(simple_request())
-    agent.join()
+    reply = InboxBackend(inbox, poll_s=0.02, timeout_s=30).complete(simple_request())
+    agent.join(timeout=30)
     assert reply.tool_input == bad
     assert reply.error == "invalid reply.json: 'confidence' is 2; it must lie in [0, 1]"
 
@@ -409,8 +409,8 @@ def test_inbox_reply_that_fails_the_schema_is_returned_with_the_error(tmp_path):
 def test_inbox_reply_that_is_not_an_object_is_an_error(tmp_path):
     inbox = tmp_path / "inbox"
     agent = answer_when_asked(inbox / "1", "[1, 2]")
-    reply = InboxBackend(inbox, poll_s=0.02).complete(simple_request())
-    agent.join()
+    reply = InboxBackend(inbox, poll_s=0.02, timeout_s=30).complete(simple_request())
+    agent.join(timeout=30)
     assert reply.error == "reply.json must hold a JSON object, not list"
 
 

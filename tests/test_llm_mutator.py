@@ -161,19 +161,26 @@ def test_inbox_backend_waits_for_reply_json_and_goes_on(tmp_path):
     config = llm_config(tmp_path, llm="inbox", budget=1, repair_rounds=0)
     inbox = tmp_path / "run" / "inbox" / "1"
 
+    seen = {}
+
     def responder():
+        """Play the agent: note what the request folder holds (the test thread checks it), answer."""
         deadline = time.monotonic() + 300
         while not (inbox / "prompt.md").exists() and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert (inbox / "reply.schema.json").is_file() and (inbox / "parent.py").read_text() == BLIND
-        assert len(list(inbox.glob("*.png"))) == 2
+        seen["schema"] = (inbox / "reply.schema.json").is_file()
+        seen["parent"] = (inbox / "parent.py").read_text() if (inbox / "parent.py").is_file() else None
+        seen["images"] = len(list(inbox.glob("*.png")))
+        inbox.mkdir(parents=True, exist_ok=True)  # an answer even when the request never came: no hang
         (inbox / "reply.json.tmp").write_text(json.dumps(answer(edits=GOOD_EDIT)))
         shutil.move(inbox / "reply.json.tmp", inbox / "reply.json")
 
-    thread = threading.Thread(target=responder)
+    thread = threading.Thread(target=responder, daemon=True)
     thread.start()
     summary = search(config, out=tmp_path / "run", quiet=True)
-    thread.join()
+    thread.join(timeout=30)
+    assert not thread.is_alive()
+    assert seen == {"schema": True, "parent": BLIND, "images": 2}
     run = load(tmp_path / "run")
     child = run.programs[run.programs["mutation_kind"] == "reflect"].iloc[0]
     assert child["status"] in ("evaluated", "stopped") and summary.candidates == 1

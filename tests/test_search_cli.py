@@ -95,7 +95,7 @@ def test_kill_9_then_resume_loses_and_duplicates_nothing(tmp_path, capsys):
     while len(evaluations(run)) < 7 and time.monotonic() < deadline and process.poll() is None:
         time.sleep(0.2)
     os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
+    process.wait(timeout=60)
     before = evaluations(run)
     assert len(before) >= 7
 
@@ -128,7 +128,11 @@ def test_kill_9_then_resume_loses_and_duplicates_nothing(tmp_path, capsys):
 
     # Resuming a finished run runs nothing and says so.
     again = subprocess.run(
-        [sys.executable, "-m", "evo_aor.search", "--resume", str(run)], cwd=tmp_path, capture_output=True, text=True
+        [sys.executable, "-m", "evo_aor.search", "--resume", str(run)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert again.returncode == 0, again.stderr
     assert "no episodes this session" in again.stderr
