@@ -65,6 +65,8 @@ def _our_episode(source: str, seed: int, horizon: int | None) -> dict:
     from evo_aor.episode import EpisodeConfig, run_episode
 
     outcome = run_episode(source, "stack", seed, EpisodeConfig(horizon=horizon, record_trace=False))
+    if outcome.failure_mode == "sandbox":  # no program ran: timing it would measure nothing
+        raise RuntimeError(outcome.failure)
     return {
         "steps": outcome.steps,
         "success": outcome.success,

@@ -116,7 +116,7 @@ def discard_run(path: Path, keep_folder: bool) -> None:
         return
     for name in (CONFIG_FILE, DATABASE_FILE, f"{DATABASE_FILE}-wal", f"{DATABASE_FILE}-shm", LOG_FILE, LOCK_FILE):
         (path / name).unlink(missing_ok=True)
-    for name in ("programs", "heartbeats", "inbox", "frames", "sheets"):
+    for name in ("programs", "inbox", "frames", "sheets"):
         shutil.rmtree(path / name, ignore_errors=True)
 
 
