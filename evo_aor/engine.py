@@ -29,6 +29,7 @@ import numpy as np
 
 from evo_aor.config import SearchConfig
 from evo_aor.episode import episode_config_for
+from evo_aor.errors import SandboxRefused
 from evo_aor.islands import (
     Island,
     SamplingConfig,
@@ -642,8 +643,8 @@ class Engine:
             outcome = _lost_episode(self.config.task, episode.seed, f"worker died twice: {reason}", "crash")
         self.busy_s += outcome.wall_s
         self.weaker_sandbox.update(outcome.weaker_sandbox)
-        if outcome.failure_mode == "sandbox":  # a worker whose jail lacks a layer: nothing was run
-            return self._fail(outcome.failure)
+        if outcome.failure_mode == "sandbox":  # no program ran: stop as after a kill; a resume re-runs it
+            raise SandboxRefused([f"sandbox: worker process {outcome.worker_pid}: {outcome.failure}"], outcome.failure)
         if episode.split == EVIDENCE:
             return self._on_evidence(episode, outcome)
         candidate = self.candidates.get(episode.program_id)

@@ -178,3 +178,34 @@ def test_the_jail_reports_every_layer_for_the_runner_to_check():
     from evo_aor.sandbox.layers import LAYERS
 
     assert probe_layers() == dict.fromkeys(LAYERS, "on")  # a real policy process on this machine
+
+
+ENGINE_CALL = """
+import json, sqlite3, sys
+from engine_support import ScriptedMutator, run_engine, small
+from evo_aor.errors import SandboxRefused
+try:
+    run_engine(small(islands=1, budget=1, workers=1, held_out_seeds=0), ScriptedMutator(lambda c: None), sys.argv[1])
+except SandboxRefused as refused:
+    with sqlite3.connect(sys.argv[1] + "/run.sqlite") as db:
+        recorded = db.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0]
+    print(json.dumps({"lines": refused.lines, "recorded": recorded}))
+"""
+
+
+def test_an_engine_whose_worker_lacks_a_layer_stops_and_records_nothing(tmp_path):
+    """Past the search's check (a worker that joined later, say): the first episode back says so and
+    the engine stops as after a kill, with no 0-step failure recorded for a resume to trust."""
+    done = subprocess.run(
+        [sys.executable, WEAKENED, "netns", "--", "-c", ENGINE_CALL, str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env={k: v for k, v in os.environ.items() if not k.startswith("ANTHROPIC_")}
+        | {"PYTHONPATH": f"{PACKAGE_PARENT}:{TESTS}"},
+    )
+    stopped = json.loads(done.stdout.strip().splitlines()[-1])
+    assert stopped["recorded"] == 0
+    (line,) = stopped["lines"]
+    assert line.startswith("sandbox: worker process ") and "netns (unavailable: unshare(CLONE_NEWNET)" in line
