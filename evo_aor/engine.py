@@ -16,7 +16,6 @@ snapshot, so a resume continues exactly where a kill left off.
 
 from __future__ import annotations
 
-import itertools
 import json
 import time
 import traceback
@@ -145,7 +144,6 @@ class RunningEpisode:
     seed: int
     submitted: float
     attempt: int
-    serial: int  # unique in this session: two evidence runs of one parent and seed may overlap
 
 
 @dataclass
@@ -193,7 +191,6 @@ class Engine:
         self.candidates: dict[int, Candidate] = {}
         self.running: dict[Future, RunningEpisode] = {}
         self.preparing: list[Preparing] = []
-        self.serials = itertools.count()
         self.evidence_running: dict[Future, Preparing] = {}
         self.proposals: dict[Future, MutationContext] = {}
         self.threads = ThreadPoolExecutor(max_workers=self.config.proposals_in_flight, thread_name_prefix="propose")
@@ -601,7 +598,7 @@ class Engine:
 
     def _submit(self, program_id: int, split: str, seed: int, attempt: int) -> None:
         source = self.run_dir.program_path(program_id).read_text()
-        episode = RunningEpisode(program_id, split, seed, time.monotonic(), attempt, next(self.serials))
+        episode = RunningEpisode(program_id, split, seed, time.monotonic(), attempt)
         config, frames = self.episode_config, None
         if split == EVIDENCE:  # key frames and the per-step trace, for the mutator's prompt
             config = replace(config, record_trace=True)

@@ -8,9 +8,9 @@ With no API key and no explicit mutator it runs the offline `tune` mutator and s
 first episode a real policy process is started where episodes run, and every sandbox layer its jail
 lacks is one line on stderr; a missing layer refuses the run (exit code 2, nothing written) unless
 `--allow-weaker-sandbox` names it, and then the run's config, events, summary and every outcome say
-so. A run that cannot go on (its proposals keep failing for one reason, a replay that no longer fits) stops with
-that reason on one line and exit code 1; bad input is one line and exit code 2, before anything is
-written.
+so. A run that cannot go on (its proposals keep failing for one reason, a replay that no longer
+fits) stops with that reason on one line and exit code 1; bad input is one line and exit code 2,
+before anything is written.
 """
 
 from __future__ import annotations

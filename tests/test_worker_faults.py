@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import signal
 
+import pytest
 from fault_support import assert_dead_worker_handled, assert_hung_worker_handled, search_with_a_fault
 from support import fixture_program
 
@@ -43,6 +44,8 @@ def test_on_a_dask_local_cluster_a_hung_worker_is_killed_and_replaced(tmp_path):
     assert len(client.scheduler_info()["workers"]) == 2
 
 
+@pytest.mark.slow
 def test_on_a_dask_local_cluster_a_dead_workers_episodes_run_again(tmp_path):
+    """KilledWorker at once (no silent retries by the scheduler), then the engine's one re-run."""
     summary, run, _ = search_with_a_fault(tmp_path / "run", signal.SIGKILL, DASK_LOCAL)
     assert_dead_worker_handled(summary, run)
