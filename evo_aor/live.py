@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING, TextIO
 if TYPE_CHECKING:
     from evo_aor.evolution.summary import Progress
 
+from evo_aor.sandbox.layers import weaker_text
+
 
 class LiveView:
     """Prints and logs what the engine hands it: new events as they happen, a status block every
@@ -128,6 +130,8 @@ def summary_lines(summary) -> list[str]:
         lines.append("LLM: " + llm_text(summary.llm, summary.children))
         for kind, size in summary.llm.get("by_kind", {}).items():
             lines.append(f"  {kind} prompts: {prompt_size_text(size)}")
+    if summary.weaker_sandbox:
+        lines.append(f"sandbox: {weaker_text(summary.weaker_sandbox)} (--allow-weaker-sandbox)")
     if summary.best_program is not None:
         held = summary.held_out.get(summary.best_program)
         held_text = held.text() if held else "not scored"

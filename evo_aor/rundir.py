@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
@@ -38,6 +38,18 @@ def key_frame_file_name(step: int, why: str, phase: str, camera: str) -> str:
     return f"{step:04d}_{why}_{slug}_{camera}.png"
 
 
+def save_key_frames(outcome, frames_dir: str | Path) -> None:
+    """Write the key frames an episode brought back as PNG bytes under `frames_dir` (one `seed<N>`
+    folder), point its key-frame records at the files, and drop the bytes."""
+    for relative, data in outcome.frame_png.items():
+        path = Path(frames_dir) / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    for frame in outcome.key_frames:
+        frame["files"] = {camera: str(Path(frames_dir) / name) for camera, name in frame["files"].items()}
+    outcome.frame_png = {}
+
+
 def parse_key_frame_file_name(name: str) -> tuple[int, str, str, str]:
     """(step, why, phase slug, camera) from a name made by `key_frame_file_name`."""
     stem, camera = Path(name).stem.rsplit("_", 1)
@@ -65,6 +77,11 @@ class RunDirectory:
 
     def program_path(self, program_id: int) -> Path:
         return program_file(self.path, program_id)
+
+    def update_config(self, **changes) -> None:
+        """Change settings of where the run executes (a resume's), in memory and in its config file."""
+        self.config = replace(self.config, **changes)
+        (self.path / CONFIG_FILE).write_text(self.config.to_toml())
 
     def close(self) -> None:
         self.db.close()
@@ -98,7 +115,7 @@ def discard_run(path: Path, keep_folder: bool) -> None:
         return
     for name in (CONFIG_FILE, DATABASE_FILE, f"{DATABASE_FILE}-wal", f"{DATABASE_FILE}-shm", LOG_FILE, LOCK_FILE):
         (path / name).unlink(missing_ok=True)
-    for name in ("programs", "heartbeats", "inbox", "frames", "sheets"):
+    for name in ("programs", "inbox", "frames", "sheets"):
         shutil.rmtree(path / name, ignore_errors=True)
 
 
