@@ -45,7 +45,7 @@ def test_population_notebook_runs_on_a_real_run(small_run, monkeypatch):
     assert len(outputs(notebook, "image/png")) >= 7  # every plot was drawn as an image
     text = "\n".join(outputs(notebook, "text/plain"))
     assert str(small_run.path) in text  # the parameter chose this run
-    assert "no LLM calls in this run" in text
+    assert "a tune run makes no LLM calls" in text
     assert f"{small_run.summary.best_program} (" in text  # the summary names the engine's best
 
 
