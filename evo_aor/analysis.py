@@ -688,6 +688,46 @@ def candidates_to(run: Run, target: float) -> float:
     return float(reached["candidates"].iloc[0]) if len(reached) else math.inf
 
 
+def calls_to_selection(run: Run, target: float = 0.95) -> float:
+    """LLM calls made (repair rounds included) when the run's best first reached `target` on its
+    selection seeds; inf if it never did."""
+    selection = scores(run, ["selection"])
+    for row in run_best_history(run).itertuples():
+        score = selection[int(row.program_id)]
+        if score.n and score.rate >= target - 1e-12:
+            return float((run.calls["created"] <= row.time).sum())
+    return math.inf
+
+
+def founder_failure_gone(run: Run) -> bool | None:
+    """Does the run's best no longer show, on the held-out seeds, the dominant failure its founder
+    shows there? None when either was not scored there or the founder never failed."""
+    best = best_program(run)
+    if best is None:
+        return None
+    held = run.evaluations[run.evaluations["split"] == "held_out"]
+    origin = dict(zip(run.programs["id"], run.programs["score_id"], strict=True))
+    founder_failures = held[(held["program_id"] == origin[founder_of(run, best)]) & ~held["success"]]
+    best_episodes = held[held["program_id"] == origin[best]]
+    if founder_failures.empty or best_episodes.empty:
+        return None
+    dominant = founder_failures["failure_mode"].value_counts().idxmax()
+    return not (best_episodes["failure_mode"] == dominant).any()
+
+
+def tokens_per_call(run: Run) -> float:
+    """Mean input tokens per LLM call: as the API reported them, else as estimated from the prompt."""
+    calls = run.calls
+    if calls.empty:
+        return math.nan
+    reported = calls["input_tokens"] + calls["cache_read_tokens"] + calls["cache_write_tokens"]
+    if (reported > 0).all():
+        return float(reported.mean())
+    if "text_tokens_estimate" in calls and calls["text_tokens_estimate"].notna().all():
+        return float((calls["text_tokens_estimate"] + calls["image_tokens_estimate"]).mean())
+    return math.nan
+
+
 def best_curve(run: Run, grid: Iterable[int]) -> pd.DataFrame:
     """The run's best confirmed success (and Wilson interval) after each number of candidates."""
     history = run_best_history(run)
@@ -738,10 +778,15 @@ def ablation_runs(ablation: Ablation) -> pd.DataFrame:
                     "held_out_n": score.n,
                     "held_out": score.rate if score.n else np.nan,
                     "candidates_to_target": candidates_to(run, ablation.target),
+                    "llm_calls": len(run.calls),
+                    "calls_to_selection_95": calls_to_selection(run),
+                    "founder_failure_gone": founder_failure_gone(run),
+                    "tokens_per_call": tokens_per_call(run),
                 }
             )
     columns = ["arm", "repeat", "seed", "best", "held_out_successes", "held_out_n", "held_out"]
-    return pd.DataFrame(rows, columns=[*columns, "candidates_to_target"])
+    columns += ["candidates_to_target", "llm_calls", "calls_to_selection_95", "founder_failure_gone", "tokens_per_call"]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def ablation_table(ablation: Ablation) -> pd.DataFrame:
@@ -756,6 +801,8 @@ def ablation_table(ablation: Ablation) -> pd.DataFrame:
         successes, n = int(runs["held_out_successes"].sum()), int(runs["held_out_n"].sum())
         pooled_low, pooled_high = wilson_interval(successes, n) if n else (np.nan, np.nan)
         to_target = runs["candidates_to_target"].to_numpy(float)
+        to_95 = runs["calls_to_selection_95"].to_numpy(float)
+        gone = [g for g in runs["founder_failure_gone"] if g is not None and not pd.isna(g)]
         rows.append(
             {
                 "arm": arm,
@@ -768,6 +815,11 @@ def ablation_table(ablation: Ablation) -> pd.DataFrame:
                 "pooled_high": pooled_high,
                 "median_candidates_to_target": float(np.median(to_target)) if len(to_target) else np.nan,
                 "reached": f"{int(np.isfinite(to_target).sum())}/{len(to_target)}",
+                "llm_calls": int(runs["llm_calls"].sum()),
+                "median_calls_to_selection_95": float(np.median(to_95)) if len(to_95) else np.nan,
+                "reached_selection_95": f"{int(np.isfinite(to_95).sum())}/{len(to_95)}",
+                "founder_failure_gone": f"{sum(gone)}/{len(gone)}",
+                "tokens_per_call": float(runs["tokens_per_call"].mean()) if len(runs) else np.nan,
             }
         )
     return pd.DataFrame(rows)

@@ -57,6 +57,7 @@ class SearchConfig:
     temperature_period: int = 50  # programs on an island over which the temperature anneals
     archive_parent_probability: float = 0.3  # draw a parent from the diversity archive this often
     single_lineage: bool = False  # the paper's AOR loop: one island, always mutate the current best
+    independent: bool = False  # best of N: one island, every child from the founder, no memory of the others
     horizon: int | None = None  # episode horizon override (None: the task's default)
     step_budget_ms: float = 100.0
     step_hard_limit_s: float = 2.0  # a policy step longer than this is killed (timeout)
@@ -80,9 +81,14 @@ class SearchConfig:
         if problems:
             raise ConfigError(problems[0])
 
+    @property
+    def arm(self) -> str:
+        """The search's shape: `islands`, `single` (the AOR loop) or `independent` (best of N)."""
+        return "single" if self.single_lineage else "independent" if self.independent else "islands"
+
     def effective(self) -> SearchConfig:
-        """Single-lineage means one island, no migration, no restarts, no archive."""
-        if not self.single_lineage:
+        """The AOR loop and best-of-N mean one island, no migration, no restarts, no archive."""
+        if self.arm == "islands":
             return self
         return replace(self, islands=1, archive_parent_probability=0.0, periodic_reset_every=None)
 
@@ -162,6 +168,8 @@ def _problems(config: SearchConfig):
         yield f"watchdog_s must be positive, got {config.watchdog_s!r}"
     if config.max_cost_usd is not None and not config.max_cost_usd > 0:
         yield f"max_cost_usd must be positive, got {config.max_cost_usd!r}"
+    if config.single_lineage and config.independent:
+        yield "single_lineage and independent are two different arms: choose one"
     if config.cascade_seeds > config.search_seeds:
         yield f"cascade_seeds ({config.cascade_seeds}) cannot exceed search_seeds ({config.search_seeds})"
     if config.mutator not in MUTATORS:

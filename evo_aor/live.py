@@ -44,7 +44,8 @@ class LiveView:
         """The run's header; events up to `last_event` (less the latest) count as shown."""
         self._episodes_at_start = progress.episodes
         self.last_event = max(last_event - 1, 0)
-        arm = "single lineage" if config.single_lineage else f"{config.islands} islands"
+        arm = {"single": "single lineage", "independent": "independent (best of N)"}.get(config.arm)
+        arm = arm or f"{config.islands} islands"
         self.say(
             f"search {config.task}: {arm}, mutator {mutator}, budget {config.budget} candidates, "
             f"{config.workers} worker(s), run {run_path}"

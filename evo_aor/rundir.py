@@ -89,7 +89,7 @@ class RunDirectory:
 
 
 def new_run_id(config: SearchConfig) -> str:
-    arm = "single" if config.single_lineage else f"islands{config.islands}"
+    arm = config.arm if config.arm != "islands" else f"islands{config.islands}"
     return f"{config.task}-{config.mutator}-{arm}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid() % 1000:03d}"
 
 

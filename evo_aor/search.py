@@ -42,9 +42,11 @@ def run(
     resume: str | Path | None = None,
     quiet: bool = False,
     results_root: str | Path = "results",
+    pool: EpisodePool | None = None,
 ) -> Summary:
     """Run (or resume) a search; the Python API behind the CLI. Raises SandboxRefused when a sandbox
-    layer is missing where episodes run and `config.allow_weaker_sandbox` does not name it."""
+    layer is missing where episodes run and `config.allow_weaker_sandbox` does not name it. `pool`:
+    workers shared with other searches (an ablation's), used and left open; else the config's own."""
     from evo_aor.episode import episode_config_for
     from evo_aor.tasks import get_task
     from evo_aor.workers import Backend, EpisodePool
@@ -55,12 +57,15 @@ def run(
     for path in founders:
         Program.from_file(path)  # a broken seed program is an input error, before anything is written
     check_mutator_ready(config)
-    pool = EpisodePool(Backend(config.backend, config.workers, config.scheduler, memory_mb=config.worker_memory_mb))
+    own = pool is None
+    if own:
+        pool = EpisodePool(Backend(config.backend, config.workers, config.scheduler, memory_mb=config.worker_memory_mb))
     try:
         weaker = check_reports(pool.sandbox_reports(episode_config_for(config).limits), config.weaker_sandbox)
         return _run_in(pool, config, founders, weaker, out, resume, quiet, results_root)
     finally:
-        pool.close()
+        if own:
+            pool.close()
 
 
 def _run_in(

@@ -236,7 +236,8 @@ def test_choose_parent_is_the_best_in_the_aor_loop_and_a_draw_on_islands():
         results(pop, program_id, Split.SEARCH, [True] * ok + [False] * (8 - ok))
     island = Island(0, members=[1, 2, 3], best=2)
     sampling = SamplingConfig(temperature=0.1, archive_probability=0.0)
-    assert policy.choose_parent(island, pop, sampling, np.random.default_rng(0), single_lineage=True) == 2
-    draws = [policy.choose_parent(island, pop, sampling, np.random.default_rng(s), False) for s in range(300)]
+    assert policy.choose_parent(island, pop, sampling, np.random.default_rng(0), "single") == 2
+    draws = [policy.choose_parent(island, pop, sampling, np.random.default_rng(s), "islands") for s in range(300)]
     assert draws.count(1) > draws.count(2) > draws.count(3)
-    assert policy.choose_parent(Island(0, members=[1, 2, 3]), pop, sampling, np.random.default_rng(0), False) == 1
+    assert policy.choose_parent(Island(0, members=[1, 2, 3]), pop, sampling, np.random.default_rng(0), "islands") == 1
+    assert policy.choose_parent(island, pop, sampling, np.random.default_rng(0), "independent") == 1  # the founder

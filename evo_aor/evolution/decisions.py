@@ -121,11 +121,11 @@ class Decisions:
     def admit(self, program_id: int, confirmed: bool) -> None:
         island = self.state.islands[self.population.meta[program_id].island]
         ok = confirmed or not self.config.selection_seeds
-        self._notes(policy.admit(island, program_id, self.population, self.config.single_lineage, ok))
+        self._notes(policy.admit(island, program_id, self.population, self.config.arm != "islands", ok))
 
     def after_generation(self, island: Island) -> None:
         """Migration, restarts and periodic resets, checked after every decided generation."""
-        if self.config.single_lineage:
+        if self.config.arm != "islands":
             return
         counters, generation = self.state.counters, policy.mean_generation(self.state.islands)
         if policy.due(generation, self.config.migration_every, counters.get("last_migration", 0)):

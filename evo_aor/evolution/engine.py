@@ -200,17 +200,12 @@ class Engine:
     def _context(self, island: Island) -> MutationContext:
         seed, config = self.config.seed, self.config
         rng = policy.rng_for(seed, "parent", island.index, island.generation)
-        parent = policy.choose_parent(island, self.population, self.sampling, rng, config.single_lineage)
-        explore = island.index in self.state.explore_next
+        parent = policy.choose_parent(island, self.population, self.sampling, rng, config.arm)
+        explore, one_island = island.index in self.state.explore_next, config.arm != "islands"
         kind = policy.choose_kind(
-            island,
-            self.state.islands,
-            self.mutator.kinds,
-            explore,
-            config.stagnation_generations,
-            config.single_lineage,
-            rng,
+            island, self.state.islands, self.mutator.kinds, explore, config.stagnation_generations, one_island, rng
         )
+        independent = config.arm == "independent"  # every child asked alike: no memory of the others
         partner = policy.choose_partner(island, self.state.islands, parent, rng) if kind == Kind.CROSSOVER else None
         return MutationContext(
             task=config.task,
@@ -219,9 +214,9 @@ class Engine:
             generation=island.generation,
             parent=self.views.program(parent),
             partner=self.views.program(partner) if partner is not None else None,
-            previous=self.views.previous(parent),
-            lineage=self.views.lineage(parent),
-            tabu=self.views.tabu(self.state.islands),
+            previous=None if independent else self.views.previous(parent),
+            lineage=() if independent else self.views.lineage(parent),
+            tabu=() if independent else self.views.tabu(self.state.islands),
             stagnation=island.stagnation,
             island_best=self.population.confirmed(island.best) if island.best is not None else None,
             run_dir=self.run_dir.path,

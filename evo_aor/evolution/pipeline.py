@@ -116,7 +116,7 @@ def after_stage(candidate: Candidate, population: Population, island: Island, co
     if (
         candidate.stage == Stage.SEARCH
         and config.selection_seeds
-        and promising(candidate.program_id, population, island, config.single_lineage)
+        and promising(candidate.program_id, population, island, config.arm != "islands")
     ):
         return NextStage(Stage.SELECTION)
     return ChildDecided()

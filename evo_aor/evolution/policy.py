@@ -52,12 +52,14 @@ def next_island(islands: Sequence[Island], busy: Sequence[int]) -> Island:
 
 
 def choose_parent(
-    island: Island, population: Population, sampling: SamplingConfig, rng: np.random.Generator, single_lineage: bool
+    island: Island, population: Population, sampling: SamplingConfig, rng: np.random.Generator, arm: str
 ) -> int:
-    """The island's best in the AOR loop (or before it has one, its best member on the search seeds);
-    otherwise a FunSearch-style draw (see islands.sample_parent)."""
+    """Best of N: always the island's founder. The AOR loop: the island's best (or before it has one,
+    its best member on the search seeds). Islands: a FunSearch-style draw (islands.sample_parent)."""
+    if arm == "independent":
+        return min(m for m in island.members if population.meta[m].kind in (Kind.FOUNDER, Kind.RESEED))
     search = {m: population.score(m, Split.SEARCH) for m in island.members}
-    if single_lineage or island.best is None:
+    if arm == "single" or island.best is None:
         return island.best if island.best is not None else max(search, key=lambda m: search[m].key)
     lengths = {m: population.meta[m].length for m in island.members}
     return sample_parent(island, search, lengths, rng, sampling)
@@ -73,7 +75,8 @@ def choose_kind(
     rng: np.random.Generator,
 ) -> str:
     """Explore when asked to or when the island stagnates for half the restart limit; crossover now
-    and then when another island has a best; reflect otherwise. `kinds`: what the mutator makes."""
+    and then when another island has a best; reflect otherwise. `kinds`: what the mutator makes;
+    `single_lineage`: any one-island arm (the AOR loop, best of N), which only reflects."""
     if len(kinds) == 1:
         return kinds[0]
     if Kind.EXPLORE in kinds and (

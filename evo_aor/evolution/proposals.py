@@ -1,6 +1,8 @@
 """Proposals in flight: each first waits for its evidence episodes (run by the engine on the
 workers), then goes to the mutator, in a thread when the mutator is slow (an API) and runs beside
-evaluation. The mutator gets only the plain-data context."""
+evaluation. The mutator gets only the plain-data context. Episodes are deterministic, so the evidence
+of a parent and seed already run this session is reused (the AOR loop asks about the same parent
+until a child beats it; best of N always asks about the founder)."""
 
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ class Proposals:
         self.mutator, self.sequential, self.slots = mutator, sequential, slots
         self.preparing: list[Preparing] = []
         self.running: dict[Future, MutationContext] = {}
+        self._evidence: dict[tuple[int, int], EpisodeOutcome] = {}  # (parent, seed) -> its re-run
         self._threads = ThreadPoolExecutor(max_workers=slots, thread_name_prefix="propose")
 
     def in_flight(self) -> list[MutationContext]:
@@ -40,13 +43,15 @@ class Proposals:
     def start(self, context: MutationContext) -> Preparing:
         """A new proposal; the evidence seeds it needs are queued on it for the engine to run."""
         seeds = list(self.mutator.evidence_seeds(context))
-        preparing = Preparing(context, seeds, queued=list(seeds))
+        known = {s: self._evidence[(context.parent.id, s)] for s in seeds if (context.parent.id, s) in self._evidence}
+        preparing = Preparing(context, seeds, queued=[s for s in seeds if s not in known], outcomes=known)
         self.preparing.append(preparing)
         self.launch_ready()
         return preparing
 
     def evidence(self, program_id: int, seed: int, outcome: EpisodeOutcome) -> None:
         """An evidence episode is back: the first proposal on that parent still missing it takes it."""
+        self._evidence[(program_id, seed)] = outcome
         for preparing in self.preparing:
             wanted = seed in preparing.seeds and seed not in preparing.outcomes
             if preparing.context.parent.id == program_id and wanted:
