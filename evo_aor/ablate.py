@@ -38,7 +38,7 @@ from evo_aor.cli import ArgumentParser, UsageError, run_cli
 from evo_aor.config import SearchConfig, make_config
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
-from evo_aor.rundir import DATABASE_FILE
+from evo_aor.runs.rundir import DATABASE_FILE
 from evo_aor.search import add_config_flags, config_from_args
 from evo_aor.search import run as run_search
 
@@ -127,7 +127,7 @@ def _run_and_say(item: ArmRepeat, answered_by: str, quiet: bool, pool=None) -> N
 def run_together(items: list[ArmRepeat], base: SearchConfig, answered_by: str, quiet: bool) -> None:
     """Every arm-repeat at once, each in a thread with its own run directory and database, all on one
     pool of `base.workers` workers (the episodes queue there)."""
-    from evo_aor.workers import Backend, EpisodePool
+    from evo_aor.workers.pool import Backend, EpisodePool
 
     pool = EpisodePool(Backend(base.backend, base.workers, base.scheduler, memory_mb=base.worker_memory_mb))
     try:
@@ -143,7 +143,7 @@ def export(ablation_dir: Path, out: Path) -> list[Path]:
     """The small summaries a results folder keeps of an ablation: the table, the manifest, the
     curves, and per arm-repeat `<arm>-r<k>.json` (task, held-out success, LLM calls, ...) beside its
     best program `<arm>-r<k>.py`."""
-    from evo_aor import plots
+    from evo_aor.analysis import plots
 
     ablation = analysis.load_ablation(ablation_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from evo_aor.config import SearchConfig
 from evo_aor.diagnostics import classify_failure, detect_oscillation
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.rundir import key_frame_file_name, save_key_frames, seed_frames_dir
+from evo_aor.runs.rundir import key_frame_file_name, save_key_frames, seed_frames_dir
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, PolicyProcess
 from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
 from evo_aor.vision import gripper_yaw

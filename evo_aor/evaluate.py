@@ -28,7 +28,7 @@ from evo_aor.sandbox.client import PolicyLimits
 from evo_aor.sandbox.layers import FLAG, LAYERS, check_reports, parse_layers, weaker_text
 from evo_aor.seeds import parse_seeds
 from evo_aor.tasks import TASKS, get_task
-from evo_aor.workers import Backend, EpisodeJob, frames_path, run_jobs
+from evo_aor.workers.pool import Backend, EpisodeJob, frames_path, run_jobs
 
 POLICY_FAILURES = ("rejected", "crash", "timeout", "protocol")
 SANDBOX_FAILURE = "sandbox"  # a layer of the jail is missing and was not accepted: no program ran

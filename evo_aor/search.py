@@ -21,19 +21,19 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, get_args, get_type_hints
 
+from evo_aor.analysis.live import LiveView
 from evo_aor.cli import UsageError, run_cli
 from evo_aor.config import LEGACY_KEYS, MACHINE_SETTINGS, ConfigError, SearchConfig, load_config_file, make_config
-from evo_aor.live import LiveView
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
-from evo_aor.rundir import RunDirectory, create_run, discard_run, open_run
+from evo_aor.runs.rundir import RunDirectory, create_run, discard_run, open_run
 from evo_aor.sandbox.layers import check_reports, weaker_text
 from evo_aor.secrets import has_secret
 
 if TYPE_CHECKING:  # the engine, tasks and workers import the simulator: only once a run starts
     from evo_aor.evolution.summary import Summary
     from evo_aor.mutators.base import Mutator
-    from evo_aor.workers import EpisodePool
+    from evo_aor.workers.pool import EpisodePool
 
 
 def run(
@@ -49,7 +49,7 @@ def run(
     workers shared with other searches (an ablation's), used and left open; else the config's own."""
     from evo_aor.episode import episode_config_for
     from evo_aor.tasks import get_task
-    from evo_aor.workers import Backend, EpisodePool
+    from evo_aor.workers.pool import Backend, EpisodePool
 
     config = make_config(**{f.name: getattr(config, f.name) for f in fields(config)})
     get_task(config.task)

@@ -79,12 +79,12 @@ class ScriptedMutator:
 def run_engine(config: SearchConfig, mutator, out, status_every_s: float = 10.0, backend=None):
     """Run the real engine with `mutator` on real workers (loky unless `backend` says otherwise);
     returns (summary, Run tables)."""
+    from evo_aor.analysis.live import LiveView
     from evo_aor.evolution.engine import Engine
-    from evo_aor.live import LiveView
     from evo_aor.paths import seed_program_files
-    from evo_aor.results import load
-    from evo_aor.rundir import create_run
-    from evo_aor.workers import Backend, EpisodePool
+    from evo_aor.runs.results import load
+    from evo_aor.runs.rundir import create_run
+    from evo_aor.workers.pool import Backend, EpisodePool
 
     run_dir = create_run(config, out)
     try:

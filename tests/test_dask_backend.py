@@ -21,11 +21,11 @@ from fault_support import assert_hung_worker_handled, search_with_a_fault
 from llm_server import MessagesServer, Scripted
 from support import fixture_program
 
-from evo_aor.dask_backend import close_client
 from evo_aor.episode import EpisodeConfig
 from evo_aor.mutators.llm.evidence import TILE
 from evo_aor.sandbox.client import PACKAGE_PARENT
-from evo_aor.workers import Backend, EpisodeJob, run_job, run_jobs
+from evo_aor.workers.dask_cluster import close_client
+from evo_aor.workers.pool import Backend, EpisodeJob, run_job, run_jobs
 
 
 def test_dask_local_cluster_gives_the_same_outcomes_as_loky():

@@ -115,7 +115,7 @@ def test_a_short_real_tune_search_on_lift(tmp_path):
     from evo_aor.search import run as search
 
     summary = search(config, out=tmp_path / "run", quiet=True)
-    from evo_aor.results import load, program_scores
+    from evo_aor.runs.results import load, program_scores
 
     run = load(tmp_path / "run")
     children = programs_by_kind(run, "tune")

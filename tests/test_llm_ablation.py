@@ -15,7 +15,7 @@ from evo_aor.ablate import main as ablate
 from evo_aor.cli import run_cli
 from evo_aor.evolution.splits import SeedSplits
 from evo_aor.inbox import requests
-from evo_aor.results import load
+from evo_aor.runs.results import load
 
 PARAM = re.compile(r'"(\w+)": \(([-0-9.]+), ([-0-9.]+), ([-0-9.]+)\)')
 

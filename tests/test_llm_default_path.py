@@ -22,7 +22,7 @@ import pytest
 from llm_server import MessagesServer, Scripted
 from support import TESTS
 
-from evo_aor.results import load
+from evo_aor.runs.results import load
 
 KEY = "sk-ant-default-path-not-a-secret"
 REPO = TESTS.parent

@@ -9,7 +9,7 @@ import pytest
 from engine_support import BLIND, llm_config
 from llm_server import MessagesServer, Scripted
 
-from evo_aor.results import load
+from evo_aor.runs.results import load
 from evo_aor.search import run as search
 
 

@@ -13,7 +13,7 @@ from engine_support import BLIND, llm_config
 from llm_server import MessagesServer, Scripted
 
 from evo_aor import analysis
-from evo_aor.results import load
+from evo_aor.runs.results import load
 from evo_aor.search import run as search
 
 KEY = "sk-ant-test-not-a-secret"

@@ -16,10 +16,12 @@ import numpy as np
 import pytest
 from engine_support import ISLANDS_DIR
 
-from evo_aor import ablate, analysis, plots, replay, report
+from evo_aor import ablate, analysis, replay, report
+from evo_aor.analysis import plots
 from evo_aor.cli import run_cli
 from evo_aor.config import SearchConfig
-from evo_aor.results import load
+from evo_aor.paths import CHECKOUT
+from evo_aor.runs.results import load
 
 SECTIONS = [
     "Summary",
@@ -110,7 +112,7 @@ def test_the_report_header_names_evidence_model_arm_and_budgets_or_says_why_not(
 
     # Keys a newer run records: the evidence preset, the arm, and who answered (its manifest).
     newer = tmp_path / "inbox-stack"
-    shutil.copytree(analysis.CHECKOUT / EXAMPLE, newer)
+    shutil.copytree(CHECKOUT / EXAMPLE, newer)
     with (newer / "config.toml").open("a") as config:
         config.write('evidence = "paper"\narm = "single"\n')
     (newer / "manifest.toml").write_text('model = "a multimodal model, request folder only"\n')

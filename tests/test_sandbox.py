@@ -217,7 +217,7 @@ def test_policy_process_environment_holds_no_secrets(monkeypatch):
 
 
 def test_episode_workers_hold_no_secrets(monkeypatch):
-    from evo_aor.workers import Backend, EpisodeJob, run_jobs
+    from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
     monkeypatch.setenv("ANTHROPIC_API_KEY", "sk-ant-secret-value")
     source = fixture_program("blind").source

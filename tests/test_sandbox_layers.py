@@ -88,7 +88,7 @@ def test_search_refuses_a_machine_without_landlock_and_writes_nothing(tmp_path):
 def test_search_with_the_flag_records_it_in_config_events_summary_report_and_outcomes(tmp_path):
     from evo_aor import analysis, report
     from evo_aor.cli import run_cli
-    from evo_aor.results import load
+    from evo_aor.runs.results import load
 
     run = tmp_path / "run"
     args = ["-m", "evo_aor.search", "lift", *SEARCH_FLAGS, "--out", str(run), "--allow-weaker-sandbox", "landlock"]

@@ -11,7 +11,7 @@ from fault_support import assert_dead_worker_handled, assert_hung_worker_handled
 from support import fixture_program
 
 from evo_aor.episode import EpisodeConfig
-from evo_aor.workers import Backend, EpisodeJob, run_jobs
+from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
 
 def test_each_worker_runs_under_its_memory_cap():
@@ -36,7 +36,7 @@ DASK_LOCAL = Backend("dask", workers=2, scheduler="local")
 
 def test_on_a_dask_local_cluster_a_hung_worker_is_killed_and_replaced(tmp_path):
     """Heartbeats travel as Dask events: the engine never looks at a worker's disk."""
-    from evo_aor.dask_backend import dask_episodes
+    from evo_aor.workers.dask_cluster import dask_episodes
 
     assert_hung_worker_handled(*search_with_a_fault(tmp_path / "run", signal.SIGSTOP, DASK_LOCAL))
     client = dask_episodes("local", 2).client

@@ -15,6 +15,7 @@ import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 
+from evo_aor.analysis.live import LiveView
 from evo_aor.episode import episode_config_for
 from evo_aor.errors import SandboxRefused
 from evo_aor.evolution import budget, pipeline, policy
@@ -30,14 +31,13 @@ from evo_aor.evolution.splits import SeedSplits
 from evo_aor.evolution.state import STATE_KEY, RunState
 from evo_aor.evolution.summary import Progress, Summary, island_row
 from evo_aor.evolution.views import Views
-from evo_aor.live import LiveView
 from evo_aor.mutators.base import MutationContext, Mutator, MutatorFatal, Proposal
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
-from evo_aor.rundir import RunDirectory
+from evo_aor.runs.rundir import RunDirectory
 from evo_aor.sandbox.validate import ValidationError
 from evo_aor.vocab import Event, FailureMode, Kind, Role, Split, Stage, Status
-from evo_aor.workers import EpisodePool
+from evo_aor.workers.pool import EpisodePool
 
 FAILURES_TO_STOP = 3  # proposals in a row that failed for the same reason stop the run
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 from evo_aor.episode import EpisodeConfig
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.rundir import program_frames_dir
+from evo_aor.runs.rundir import program_frames_dir
 from evo_aor.vocab import Event, FailureMode, Split
-from evo_aor.workers import EpisodeJob, EpisodePool
+from evo_aor.workers.pool import EpisodeJob, EpisodePool
 
 
 @dataclass(frozen=True)

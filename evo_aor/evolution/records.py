@@ -9,7 +9,7 @@ from pathlib import Path
 
 from evo_aor.evolution.population import Population, ProgramMeta
 from evo_aor.program import Program
-from evo_aor.rundir import RunDirectory
+from evo_aor.runs.rundir import RunDirectory
 from evo_aor.vocab import Kind, Status
 
 

@@ -11,7 +11,7 @@ from evo_aor.evolution.population import Population
 from evo_aor.evolution.scoring import score_on
 from evo_aor.mutators.base import LineageEntry, ProgramView, TabuEntry
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.rundir import program_file
+from evo_aor.runs.rundir import program_file
 from evo_aor.vocab import Kind, Split
 
 LINEAGE_LIMIT = 12

@@ -19,7 +19,7 @@ from matplotlib.ticker import MaxNLocator, PercentFormatter
 
 from evo_aor import analysis
 from evo_aor.analysis import Ablation
-from evo_aor.results import Run
+from evo_aor.runs.results import Run
 
 AXES = {"candidates": "candidates proposed", "episodes": "search + selection episodes", "llm_calls": "LLM calls"}
 EVENT_STYLE = {

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from evo_aor.episode import EpisodeConfig, run_episode
 from evo_aor.outcome import EpisodeOutcome
-from evo_aor.rundir import save_key_frames
+from evo_aor.runs.rundir import save_key_frames
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, probe_layers
 from evo_aor.sandbox.layers import LAYERS
 from evo_aor.secrets import is_secret_name, scrubbed_environ
@@ -137,7 +137,7 @@ class EpisodePool:
         self._dask = None
         self._executor: Executor | None = None
         if backend.kind == "dask":
-            from evo_aor.dask_backend import dask_episodes
+            from evo_aor.workers.dask_cluster import dask_episodes
 
             with scrubbed_environ():  # the cluster's workers are spawned now: they inherit no secrets
                 self._dask = dask_episodes(backend.scheduler, backend.workers)

@@ -11,9 +11,9 @@ from typing import TYPE_CHECKING
 import pandas as pd
 
 from evo_aor.config import SearchConfig, make_config
-from evo_aor.database import read_only, recorded_outcome, tables_of
 from evo_aor.paths import existing_path
-from evo_aor.rundir import DATABASE_FILE
+from evo_aor.runs.rundir import DATABASE_FILE
+from evo_aor.runs.store import read_only, recorded_outcome, tables_of
 
 if TYPE_CHECKING:
     from evo_aor.episode import EpisodeConfig

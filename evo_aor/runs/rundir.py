@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from evo_aor.config import ConfigError, SearchConfig, load_config_file, make_config
-from evo_aor.database import NotARunDatabase, RunDatabase, check_run_database
+from evo_aor.runs.store import NotARunDatabase, RunDatabase, check_run_database
 
 CONFIG_FILE = "config.toml"
 DATABASE_FILE = "run.sqlite"
