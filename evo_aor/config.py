@@ -9,6 +9,7 @@ from pathlib import Path
 import tomli_w
 
 MUTATORS = ("tune", "llm")
+PHYSICS = ("lean", "robosuite")  # how a control step runs: the lean step, or robosuite's env.step
 SELECTIONS = ("boltzmann", "rank")
 RESTART_MODES = ("reseed", "explore")
 DEFAULT_MODEL = "claude-sonnet-5-5"  # the newest Sonnet the installed anthropic SDK lists
@@ -49,6 +50,7 @@ class SearchConfig:
     archive_parent_probability: float = 0.3  # draw a parent from the diversity archive this often
     single_lineage: bool = False  # the paper's AOR loop: one island, always mutate the current best
     horizon: int | None = None  # episode horizon override (None: the task's default)
+    physics: str = "lean"  # lean: the lean control step; robosuite: robosuite's own env.step
     step_budget_ms: float = 100.0
     step_hard_limit_s: float = 2.0  # a policy step longer than this is killed (timeout)
     policy_load_limit_s: float = 30.0  # start-up, module body, __init__ and reset
@@ -78,9 +80,10 @@ class SearchConfig:
         return tomli_w.dumps({k: v for k, v in asdict(self).items() if v is not None})
 
     def comparable(self) -> dict:
-        """What must match for a resume: everything but where files are found."""
+        """What must match for a resume: everything but where files are found and how episodes are run
+        (the lean step and robosuite's give the same episodes)."""
         data = asdict(self)
-        for key in ("islands_dir", "prompts_dir", "scheduler", "backend", "workers"):
+        for key in ("islands_dir", "prompts_dir", "scheduler", "backend", "workers", "physics"):
             data.pop(key)
         return data
 
@@ -148,6 +151,8 @@ def _problems(config: SearchConfig):
         yield f"unknown mutator {config.mutator!r} (known: {', '.join(MUTATORS)})"
     if config.selection not in SELECTIONS:
         yield f"unknown selection {config.selection!r} (known: {', '.join(SELECTIONS)})"
+    if config.physics not in PHYSICS:
+        yield f"unknown physics {config.physics!r} (known: {', '.join(PHYSICS)})"
     if config.restart_mode not in RESTART_MODES:
         yield f"unknown restart_mode {config.restart_mode!r} (known: {', '.join(RESTART_MODES)})"
     if config.backend not in ("loky", "dask", "inline"):

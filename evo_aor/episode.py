@@ -40,6 +40,7 @@ class EpisodeConfig:
     wall_limit_s: float = 1800.0
     frame_every: int = 100  # key-frame interval in steps (when frames are saved)
     record_trace: bool = True  # keep phase, action, features and eef of every step
+    physics: str = "lean"  # lean: the lean control step; robosuite: robosuite's env.step (the reference)
 
     def horizon_for(self, task: Task) -> int:
         return self.horizon if self.horizon is not None else task.default_horizon
@@ -50,6 +51,7 @@ def episode_config_for(config: SearchConfig) -> EpisodeConfig:
     return EpisodeConfig(
         horizon=config.horizon,
         record_trace=False,
+        physics=config.physics,
         wall_limit_s=config.episode_wall_limit_s,
         limits=PolicyLimits(
             step_budget_ms=config.step_budget_ms,
@@ -73,14 +75,14 @@ class StepView:
     render: Callable[[str], np.ndarray]
 
 
-_SIMULATIONS: dict[tuple[str, int], Simulation] = {}
+_SIMULATIONS: dict[tuple[str, int, str], Simulation] = {}
 
 
-def simulation_for(task: Task, image_size: int = 256) -> Simulation:
-    """This process's env for `task`, built on first use and kept."""
-    key = (task.name, image_size)
+def simulation_for(task: Task, image_size: int = 256, physics: str = "lean") -> Simulation:
+    """This process's env for `task` stepped by `physics`, built on first use and kept."""
+    key = (task.name, image_size, physics)
     if key not in _SIMULATIONS:
-        _SIMULATIONS[key] = Simulation(task, image_size)
+        _SIMULATIONS[key] = Simulation(task, image_size, physics)
     return _SIMULATIONS[key]
 
 
@@ -113,7 +115,7 @@ class _EpisodeRunner:
         self.program, self.task, self.seed, self.config = program, task, seed, config
         self.on_step = on_step
         self.frames_dir = seed_frames_dir(frames_dir, seed) if frames_dir else None
-        self.sim = simulation_for(task, config.image_size)
+        self.sim = simulation_for(task, config.image_size, config.physics)
         self.outcome = EpisodeOutcome(task=task.name, seed=seed, program_hash=program.code_hash, worker_pid=os.getpid())
         self.trace: list[dict] | None = [] if config.record_trace else None
         self._frame_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}

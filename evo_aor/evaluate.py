@@ -1,7 +1,7 @@
 """Score a policy program over seeded episodes: `evaluate(...)` and `python -m evo_aor.evaluate`.
 
     python -m evo_aor.evaluate PROGRAM.py --task stack --seeds 0:20 --workers 2 [--json OUT.json]
-                               [--frames DIR] [--horizon N]
+                               [--frames DIR] [--horizon N] [--physics lean|robosuite]
 
 A program is validated, then started and stepped once (the smoke test) before any episode runs;
 a program that fails either is rejected with a one-line reason.
@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from evo_aor.cli import UsageError, run_cli
+from evo_aor.config import PHYSICS
 from evo_aor.episode import EpisodeConfig
 from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
@@ -144,6 +145,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--horizon", type=int, default=None, help="control steps (default: the task's)")
     parser.add_argument("--json", dest="json_out", help="write the results as JSON here")
     parser.add_argument("--frames", help="save key frames (PNG) under this directory")
+    parser.add_argument(
+        "--physics",
+        default="lean",
+        help="lean: the lean control step (default); robosuite: robosuite's own env.step, the reference",
+    )
     return parser
 
 
@@ -155,10 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.horizon is not None and args.horizon < 1:
         raise UsageError(f"--horizon must be at least 1, got {args.horizon}")
+    if args.physics not in PHYSICS:
+        raise UsageError(f"unknown physics {args.physics!r} (known: {', '.join(PHYSICS)})")
     task = get_task(args.task).name
     seeds = parse_seeds(args.seeds)
     program = Program.from_file(args.program)
-    config = EpisodeConfig(horizon=args.horizon, record_trace=False)
+    config = EpisodeConfig(horizon=args.horizon, record_trace=False, physics=args.physics)
     with tqdm(total=len(seeds), desc=f"{program.name} on {task}", unit="episode", file=sys.stderr) as bar:
         successes: list[bool] = []
 

@@ -41,6 +41,7 @@ def test_a_program_that_fails_its_smoke_step_is_rejected_before_any_episode():
         (["{p}", "--task", "lift", "--seeds", "-3"], "bad seeds"),
         (["{p}", "--task", "lift", "--seeds", "a:b"], "bad seeds"),
         (["{p}", "--task", "lift", "--workers", "0"], "--workers must be at least 1"),
+        (["{p}", "--task", "lift", "--physics", "fast"], "unknown physics 'fast' (known: lean, robosuite)"),
         (["{bad}", "--task", "lift"], "import of 'os' is not allowed"),
     ],
 )

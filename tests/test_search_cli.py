@@ -46,6 +46,7 @@ def fails_cleanly(argv, capsys, message):
         (["lift", "--backend", "dask"], "needs --scheduler"),
         (["lift", "--cascade-seeds", "20"], "cascade_seeds (20) cannot exceed search_seeds (16)"),
         (["lift", "--llm", "openai"], "unknown llm backend"),
+        (["lift", "--physics", "fast"], "unknown physics 'fast'"),
     ],
 )
 def test_bad_values_fail_with_one_line_and_write_nothing(argv, message, tmp_path, capsys):

@@ -5,7 +5,8 @@ for diagnostics: object positions, success, a staged reward in [0, 1], finger co
 Nothing a Task reads ever reaches a policy; policies see only proprioception and the camera.
 
 `Simulation` is the env a worker process keeps for a task: built once (hard_reset=False, no robosuite
-renderer), reset bit-identically from a seed, rendered lazily through `FrameRenderer`.
+renderer), reset bit-identically from a seed, rendered lazily through `FrameRenderer`, stepped by the
+lean control step (`evo_aor.sim.lean_control`, the default) or by robosuite's own `env.step`.
 """
 
 from __future__ import annotations
@@ -18,11 +19,14 @@ import numpy as np
 
 from evo_aor._robosuite import load_composite_controller_config, robosuite
 from evo_aor.camera import Camera
+from evo_aor.config import PHYSICS
 from evo_aor.rendering import FrameRenderer, FreeView
+from evo_aor.sim.lean_control import LeanStep
 
 AGENT_CAMERA = "agentview"
 SIDE_CAMERA = "side"  # diagnostic free view aimed at the task's objects; controllers never see it
 CONTROL_FREQ = 20
+PROPRIOCEPTION = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")  # the observables a policy gets
 
 
 class Task(ABC):
@@ -41,22 +45,7 @@ class Task(ABC):
 
     def make_env(self):
         """The robosuite env: UR5e, default OSC_POSE delta controller, no robosuite cameras."""
-        return robosuite.make(
-            self.robosuite_env,
-            robots="UR5e",
-            controller_configs=load_composite_controller_config(robot="UR5e"),
-            has_renderer=False,
-            has_offscreen_renderer=False,
-            use_camera_obs=False,
-            use_object_obs=True,
-            hard_reset=False,
-            ignore_done=True,  # the episode loop owns the horizon
-            control_freq=CONTROL_FREQ,
-            horizon=10**9,
-            # Construction draws (Lift's cube size) use this seed, so every worker builds the same model.
-            seed=0,
-            **self.env_kwargs,
-        )
+        return make_robosuite_env(self.robosuite_env, **self.env_kwargs)
 
     @abstractmethod
     def object_positions(self, env) -> dict[str, np.ndarray]:
@@ -79,6 +68,26 @@ class Task(ABC):
         return FreeView(SIDE_CAMERA, tuple(float(v) for v in centre), distance=0.75, azimuth=90.0, elevation=-12.0)
 
 
+def make_robosuite_env(env_name: str, **env_kwargs):
+    """A robosuite env as every task builds it: UR5e, default OSC_POSE delta controller, no robosuite cameras."""
+    return robosuite.make(
+        env_name,
+        robots="UR5e",
+        controller_configs=load_composite_controller_config(robot="UR5e"),
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        use_camera_obs=False,
+        use_object_obs=True,
+        hard_reset=False,
+        ignore_done=True,  # the episode loop owns the horizon
+        control_freq=CONTROL_FREQ,
+        horizon=10**9,
+        # Construction draws (Lift's cube size) use this seed, so every worker builds the same model.
+        seed=0,
+        **env_kwargs,
+    )
+
+
 @dataclass(frozen=True)
 class SimState:
     """The simulator's truth after a step, for diagnostics only."""
@@ -91,8 +100,19 @@ class SimState:
     staged_reward: float
 
 
+def seed_env(env, seed: int) -> None:
+    """Make `env`'s next reset the initial state of `seed`, whatever ran before."""
+    rng = np.random.default_rng(seed)
+    # robosuite seeds once at construction; the placement samplers keep their own generators.
+    env.rng = rng
+    for sampler in _placement_samplers(getattr(env, "placement_initializer", None)):
+        sampler.rng = rng
+
+
 def _placement_samplers(sampler):
-    """The sampler and, for composite samplers, every sampler inside it."""
+    """The sampler and, for composite samplers, every sampler inside it (none for an env without one)."""
+    if sampler is None:
+        return
     yield sampler
     for child in getattr(sampler, "samplers", {}).values():
         yield from _placement_samplers(child)
@@ -101,9 +121,13 @@ def _placement_samplers(sampler):
 class Simulation:
     """A task's env in this process, reused across episodes and never rebuilt."""
 
-    def __init__(self, task: Task, image_size: int = 256):
+    def __init__(self, task: Task, image_size: int = 256, physics: str = "lean"):
+        if physics not in PHYSICS:
+            raise ValueError(f"unknown physics {physics!r} (known: {', '.join(PHYSICS)})")
         self.task = task
         self.env = task.make_env()
+        self.physics = physics
+        self.lean = LeanStep(self.env, PROPRIOCEPTION) if physics == "lean" else None
         self.image_size = image_size
         sim = self.env.sim
         self.renderer = FrameRenderer(sim.model._model, sim.data._data, image_size, image_size)
@@ -119,30 +143,28 @@ class Simulation:
 
     def reset(self, seed: int) -> dict:
         """Reset to the initial state of `seed`, bit for bit, whatever ran before."""
-        rng = np.random.default_rng(seed)
-        # robosuite seeds once at construction; the placement samplers keep their own generators.
-        self.env.rng = rng
-        for sampler in _placement_samplers(self.env.placement_initializer):
-            sampler.rng = rng
+        seed_env(self.env, seed)
         self._observation = self.env.reset()
+        if self.lean is not None:
+            self.lean.reset(self._observation)
         self.step_count = 0
         self.side_view = self.task.side_view(self.task.object_positions(self.env))
         return self.proprioception()
 
     def step(self, action: np.ndarray) -> float:
         """Apply one control step; returns the env's reward."""
-        self._observation, reward, _, _ = self.env.step(action)
+        if self.lean is not None:
+            reward = self.lean.step(action)
+            self._observation = self.lean.observation
+        else:
+            self._observation, reward, _, _ = self.env.step(action)
         self.step_count += 1
         return float(reward)
 
     def proprioception(self) -> dict:
         """What a policy may know about its own body."""
         obs = self._observation
-        return {
-            "eef_pos": np.asarray(obs["robot0_eef_pos"], dtype=float),
-            "eef_quat": np.asarray(obs["robot0_eef_quat"], dtype=float),
-            "gripper_qpos": np.asarray(obs["robot0_gripper_qpos"], dtype=float),
-        }
+        return {name.removeprefix("robot0_"): np.asarray(obs[name], dtype=float) for name in PROPRIOCEPTION}
 
     def render(self, camera_name: str = AGENT_CAMERA) -> tuple[np.ndarray, np.ndarray]:
         if camera_name == SIDE_CAMERA:
