@@ -11,7 +11,7 @@ programs' own. The default suite runs short versions; `-m slow` runs full horizo
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -24,17 +24,18 @@ from evo_aor.tasks.base import PROPRIOCEPTION, make_robosuite_env, seed_env
 
 TOLERANCE = 1e-9
 
-# Every robosuite configuration the tasks use or will use: env name and keyword arguments.
+# Every robosuite configuration the tasks use or will use: env name, keyword arguments, and what a scripted
+# reach goes for ("body:NAME" or "site:NAME"; Wipe's sweeps its markers).
 ROBOSUITE_CONFIGS = {
-    "Lift": ("Lift", {}),
-    "PickPlaceCan": ("PickPlace", {"single_object_mode": 2, "object_type": "can"}),
-    "Stack": ("Stack", {}),
-    "Door": ("Door", {}),
-    "NutAssemblySquare": ("NutAssemblySquare", {}),
-    "NutAssemblyRound": ("NutAssemblyRound", {}),
-    "PickPlace": ("PickPlace", {}),
-    "Wipe": ("Wipe", {}),
-    "ToolHang": ("ToolHang", {}),
+    "Lift": ("Lift", {}, "body:cube_main"),
+    "PickPlaceCan": ("PickPlace", {"single_object_mode": 2, "object_type": "can"}, "body:Can_main"),
+    "Stack": ("Stack", {}, "body:cubeA_main"),
+    "Door": ("Door", {}, "site:Door_handle"),
+    "NutAssemblySquare": ("NutAssemblySquare", {}, "body:SquareNut_main"),
+    "NutAssemblyRound": ("NutAssemblyRound", {}, "body:RoundNut_main"),
+    "PickPlace": ("PickPlace", {}, "body:Milk_main"),
+    "Wipe": ("Wipe", {}, "markers"),
+    "ToolHang": ("ToolHang", {}, "body:tool_grip_main"),
 }
 
 
@@ -45,7 +46,6 @@ class Deviation:
     largest: float = 0.0
     first_bad: str | None = None
     steps: int = 0
-    notes: list[str] = field(default_factory=list)
 
     def record(self, step: int, what: str, difference: float) -> None:
         self.largest = max(self.largest, difference)
@@ -56,10 +56,13 @@ class Deviation:
 class _Pair:
     """Two envs of one configuration: `reference` stepped by robosuite, `lean` by LeanStep."""
 
-    def __init__(self, env_name: str, env_kwargs: dict):
+    def __init__(self, name: str):
+        env_name, env_kwargs, target = ROBOSUITE_CONFIGS[name]
+        self.name = name
         self.reference = make_robosuite_env(env_name, **env_kwargs)
         self.lean_env = make_robosuite_env(env_name, **env_kwargs)
         self.lean = LeanStep(self.lean_env, PROPRIOCEPTION)
+        self.target = target
 
     def reset(self, seed: int) -> None:
         for env in (self.reference, self.lean_env):
@@ -67,12 +70,15 @@ class _Pair:
         self.reference_obs = self.reference.reset()
         self.lean.reset(self.lean_env.reset())
 
-    def drive(self, actions: np.ndarray, deviation: Deviation) -> Deviation:
-        for step, action in enumerate(actions):
+    def drive(self, actions, deviation: Deviation) -> Deviation:
+        """Step both envs with `actions`: an array, or a function of (step, reference env) for closed loops."""
+        steps = range(len(actions)) if not callable(actions) else range(actions.steps)
+        for step in steps:
+            action = actions(step, self.reference) if callable(actions) else actions[step]
             self.reference_obs, reference_reward, _, _ = self.reference.step(action)
             lean_reward = self.lean.step(action)
             self.compare(step, reference_reward, lean_reward, deviation)
-        deviation.steps += len(actions)
+        deviation.steps += len(steps)
         return deviation
 
     def compare(self, step: int, reference_reward: float, lean_reward: float, deviation: Deviation) -> None:
@@ -92,6 +98,46 @@ class _Pair:
         deviation.record(
             step, "geom colours", _difference(self.lean_env.sim.model.geom_rgba, self.reference.sim.model.geom_rgba)
         )
+
+
+class ScriptedReach:
+    """A closed loop on the reference env's truth that makes contact: over and down onto its target,
+    gripper closed, lifted, again from a shifted point every 240 steps; for Wipe, the wiping pad pressed
+    into the table and swept from marker to marker."""
+
+    def __init__(self, target: str, steps: int, rng: np.random.Generator):
+        self.target, self.steps, self.rng = target, steps, rng
+        self.offset = np.zeros(3)
+        self.moved = 0.0  # how far the target got from where it started (contact happened)
+
+    def __call__(self, step: int, env) -> np.ndarray:
+        eef = env.sim.data.site_xpos[env.robots[0].eef_site_id["right"]]
+        if self.target == "markers":
+            return self._wipe(step, env, eef)
+        position = self._target_position(env)
+        if step == 0:
+            self.start = position.copy()
+        self.moved = max(self.moved, float(np.linalg.norm(position - self.start)))
+        phase = step % 240
+        if phase == 0:
+            self.offset = np.append(self.rng.uniform(-0.02, 0.02, 2), 0.0)
+        goal = position + self.offset + np.array([0.0, 0.0, 0.10 if phase < 60 else 0.0 if phase < 160 else 0.20])
+        close = 1.0 if 120 <= phase < 230 else -1.0
+        return np.concatenate([np.clip(8.0 * (goal - eef), -1.0, 1.0), np.zeros(3), [close]])
+
+    def _wipe(self, step: int, env, eef) -> np.ndarray:
+        markers = env.model.mujoco_arena.markers
+        marker = markers[(step // 30) % len(markers)]
+        goal = np.array(env.sim.data.body_xpos[env.sim.model.body_name2id(marker.root_body)])
+        goal[2] = env.table_offset[2] - 0.01 if step >= 60 else goal[2] + 0.1  # press into the table
+        self.moved = float(len(env.wiped_markers))
+        return np.concatenate([np.clip(8.0 * (goal - eef), -1.0, 1.0), np.zeros(3)])
+
+    def _target_position(self, env) -> np.ndarray:
+        kind, name = self.target.split(":")
+        if kind == "site":
+            return np.array(env.sim.data.site_xpos[env.sim.model.site_name2id(name)])
+        return np.array(env.sim.data.body_xpos[env.sim.model.body_name2id(name)])
 
 
 def _difference(a, b) -> float:
@@ -120,16 +166,13 @@ def contact_walk(rng: np.random.Generator, steps: int, size: int) -> np.ndarray:
     return actions
 
 
-@pytest.fixture(scope="module")
-def pairs():
-    built: dict[str, _Pair] = {}
-
-    def pair(name: str) -> _Pair:
-        if name not in built:
-            built[name] = _Pair(*ROBOSUITE_CONFIGS[name])
-        return built[name]
-
-    return pair
+@pytest.fixture
+def pair(request):
+    """The two envs of the configuration the test is parametrised with, closed after it."""
+    built = _Pair(request.param)
+    yield built
+    for env in (built.reference, built.lean_env):
+        env.close()
 
 
 def _check(deviation: Deviation, label: str) -> None:
@@ -138,27 +181,30 @@ def _check(deviation: Deviation, label: str) -> None:
     assert deviation.largest <= TOLERANCE
 
 
-@pytest.mark.parametrize("name", sorted(ROBOSUITE_CONFIGS))
-def test_lean_step_matches_robosuite_for_a_few_steps(pairs, name):
-    pair = pairs(name)
+@pytest.mark.parametrize("pair", sorted(ROBOSUITE_CONFIGS), indirect=True)
+def test_lean_step_matches_robosuite_for_a_few_steps(pair):
     deviation = Deviation()
     for seed in (0, 1):
         pair.reset(seed)
         size = pair.reference.action_dim
         rng = np.random.default_rng(seed)
         pair.drive(contact_walk(rng, 25, size), deviation)
-    _check(deviation, name)
+    _check(deviation, pair.name)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(ROBOSUITE_CONFIGS))
-def test_lean_step_matches_robosuite_over_full_horizons(pairs, name):
-    pair = pairs(name)
+@pytest.mark.parametrize("pair", sorted(ROBOSUITE_CONFIGS), indirect=True)
+def test_lean_step_matches_robosuite_over_full_horizons(pair):
     deviation = Deviation()
-    for seed, make_actions in ((0, random_actions), (1, contact_walk), (2, contact_walk)):
+    for seed, make_actions in ((0, random_actions), (1, contact_walk)):
         pair.reset(seed)
         pair.drive(make_actions(np.random.default_rng(seed), 1000, pair.reference.action_dim), deviation)
-    _check(deviation, name)
+    pair.reset(2)
+    reach = ScriptedReach(pair.target, 1000, np.random.default_rng(2))
+    pair.drive(reach, deviation)
+    _check(deviation, pair.name)
+    print(f"{pair.name}: the scripted reach moved its target {reach.moved:.3f} (m, or markers wiped)")
+    assert reach.moved > 0.005, "the scripted reach never touched its target"
 
 
 # -- the repository's tasks and seed programs ---------------------------------------------------------------
@@ -190,6 +236,7 @@ def _applied_actions(task: str, program: str, seed: int, horizon: int) -> list[n
 
 @pytest.fixture(scope="module")
 def task_pairs():
+    """A task's two simulations, robosuite's step and the lean step, built on first use."""
     built: dict[str, tuple[Simulation, Simulation]] = {}
 
     def pair(task: str) -> tuple[Simulation, Simulation]:
@@ -197,7 +244,10 @@ def task_pairs():
             built[task] = (Simulation(get_task(task), physics="robosuite"), Simulation(get_task(task), physics="lean"))
         return built[task]
 
-    return pair
+    yield pair
+    for simulations in built.values():
+        for sim in simulations:
+            sim.renderer.close()
 
 
 def _drive_simulations(reference: Simulation, lean: Simulation, seed: int, actions, deviation: Deviation) -> None:

@@ -48,6 +48,7 @@ class LeanStep:
 
     def __init__(self, env, observed: tuple[str, ...]):
         _check_env(env, observed)
+        _check_blas(env.sim.model.nv)
         self.env = env
         self.observed = observed
         self.substeps = int(env.control_timestep / env.model_timestep)
@@ -160,27 +161,17 @@ class _Arm:
         self._full_mass = np.zeros((nv, nv))
         # Every array robosuite's controller computes with is mirrored in the layout robosuite's has: its
         # kernels are compiled per layout, and the layout decides which BLAS kernel, so which order of sums, a
-        # matrix-vector product runs (its mass matrix comes out of fancy indexing in Fortran order, its pinv
-        # returns Fortran order).
+        # matrix-vector product runs (its mass matrix comes out of fancy indexing in Fortran order).
         c = controller
         self.ref_pos, self.ref_ori = np.zeros_like(c.ref_pos), np.zeros_like(c.ref_ori_mat)
         self.ref_vel_pos, self.ref_vel_ori = np.zeros_like(c.ref_pos_vel), np.zeros_like(c.ref_ori_vel)
         self.J_full, self.J_pos, self.J_ori = (np.zeros_like(j) for j in (c.J_full, c.J_pos, c.J_ori))
         self.joint_pos, self.joint_vel = np.zeros_like(c.joint_pos), np.zeros_like(c.joint_vel)
         self.mass = np.zeros_like(c.mass_matrix)
-        _, lambda_pos, lambda_ori, nullspace = opspace_matrices(c.mass_matrix, c.J_full, c.J_pos, c.J_ori)
-        self._lambda_pos, self._lambda_ori, self._nullspace = (
-            np.zeros_like(m) for m in (lambda_pos, lambda_ori, nullspace)
-        )
-        self._base_vel_pos, self._base_vel_ori = np.zeros(3), np.zeros(3)
-        self._desired = np.zeros(6)  # desired force (first three) and torque
-        self._wrench = np.zeros(6)
 
     def observe(self, model, data) -> None:
-        """The MuJoCo side of robosuite's controller update: Jacobian, site velocity, mass matrix."""
+        """The MuJoCo side of robosuite's controller update: the reference site's Jacobian, the mass matrix."""
         mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.site)
-        np.dot(self._jacp, self._qvel, out=self.ref_vel_pos)
-        np.dot(self._jacr, self._qvel, out=self.ref_vel_ori)
         mujoco.mj_fullM(model, self._full_mass, self._qM)
 
     def hand_over(self, data) -> None:
@@ -217,22 +208,12 @@ class _Arm:
     def apply(self, gather: bool) -> None:
         """robosuite's OSC torques (uncoupled position and orientation, nullspace posture) into data.ctrl;
         `gather`: take the arm's state from MuJoCo's arrays first (else it is already in place)."""
-        np.dot(self._centre_jacp, self._qvel, out=self._base_vel_pos)
-        np.dot(self._centre_jacr, self._qvel, out=self._base_vel_ori)
-        _operational_space_terms(
+        _osc_torques(
             gather, self._site_xpos, self._site_xmat, self.site, self._jacp, self._jacr, self._qpos, self._qvel,
-            self._full_mass, self.dofs, self.qpos_index, self.ref_pos, self.ref_ori, self.J_full, self.J_pos,
-            self.J_ori, self.joint_pos, self.joint_vel, self.mass, self.desired_pos, self.desired_ori,
-            self.ref_vel_pos, self.ref_vel_ori, self._base_vel_pos, self._base_vel_ori, self.kp, self.kd,
-            self._desired, self._lambda_pos, self._lambda_ori, self._nullspace,
-        )  # fmt: skip
-        # robosuite takes these products in numpy (its BLAS), not in compiled code: so do they here.
-        np.dot(self._lambda_pos, self._desired[:3], out=self._wrench[:3])
-        np.dot(self._lambda_ori, self._desired[3:], out=self._wrench[3:])
-        torques = np.dot(self.J_full.T, self._wrench)
-        _write_torques(
-            torques, self._qfrc_bias, self.dofs, self.mass, self._nullspace, self.initial_joint, self.joint_pos,
-            self.joint_vel, self.ctrl_low, self.ctrl_high, self._ctrl, self.actuators,
+            self._full_mass, self.dofs, self.qpos_index, self._centre_jacp, self._centre_jacr, self._qfrc_bias,
+            self.ref_pos, self.ref_ori, self.ref_vel_pos, self.ref_vel_ori, self.J_full, self.J_pos, self.J_ori,
+            self.joint_pos, self.joint_vel, self.mass, self.desired_pos, self.desired_ori, self.kp, self.kd,
+            self.initial_joint, self.ctrl_low, self.ctrl_high, self.actuators, self._ctrl,
         )  # fmt: skip
 
 
@@ -302,6 +283,24 @@ def _check_env(env, observed: tuple[str, ...]) -> None:
             raise UnsupportedEnv(f"observable {name} is disabled or has noise, a filter or a delay")
 
 
+def _check_blas(nv: int, draws: int = 200) -> None:
+    """The compiled substep takes in numba the matrix-vector products robosuite takes in numpy: numba calls
+    scipy's BLAS, numpy its own. Both must give the same sums here, for the shapes and layouts the substep
+    uses (the same kernels do; different kernels disagree on most random draws)."""
+    rng = np.random.default_rng(0)
+    for _ in range(draws):
+        site_jacobian = rng.standard_normal((3, nv)) * 10.0 ** rng.uniform(-2, 2, (3, nv))
+        velocity = rng.standard_normal(nv)
+        inertia = np.asfortranarray(rng.standard_normal((3, 3)) * 10.0 ** rng.uniform(-2, 2, (3, 3)))
+        force = rng.standard_normal(3)
+        jacobian = rng.standard_normal((6, 6))
+        wrench = rng.standard_normal(6) * 10.0 ** rng.uniform(-2, 2, 6)
+        numpy_sums = (np.dot(site_jacobian, velocity), np.dot(inertia, force), np.dot(jacobian.T, wrench))
+        compiled_sums = _compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench)
+        if not all(np.array_equal(a, b) for a, b in zip(numpy_sums, compiled_sums, strict=True)):
+            raise UnsupportedEnv("numba's BLAS and numpy's sum in different orders here: use robosuite's step")
+
+
 def _check_controller(part: str, controller) -> None:
     if isinstance(controller, OperationalSpaceController):
         c = controller
@@ -324,18 +323,19 @@ def _check_controller(part: str, controller) -> None:
         raise UnsupportedEnv(f"{part}: {type(controller).__name__} is not reproduced (OSC_POSE and GRIP only)")
 
 
-# -- compiled kernels: copies and elementwise arithmetic in robosuite's order, around robosuite's own kernels --
+# -- the compiled substep ------------------------------------------------------------------------------------
 
 
 @numba.njit(cache=True)
-def _operational_space_terms(
+def _osc_torques(
     gather, site_xpos, site_xmat, site, jacp, jacr, qpos, qvel, full_mass, dofs, qpos_index,
-    ref_pos, ref_ori, J_full, J_pos, J_ori, joint_pos, joint_vel, mass,
-    desired_pos, desired_ori, ref_vel_pos, ref_vel_ori, base_vel_pos, base_vel_ori, kp, kd,
-    desired, lambda_pos, lambda_ori, nullspace,
+    centre_jacp, centre_jacr, qfrc_bias,
+    ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori, joint_pos, joint_vel, mass,
+    desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
 ):  # fmt: skip
-    """The arm's state from MuJoCo's arrays (robosuite's fancy-indexed copies) when `gather`, the desired force
-    and torque (PD on the pose error, robosuite's element order), and robosuite's operational-space matrices."""
+    """robosuite's controller update when `gather` (its fancy-indexed copies, its site velocities), then its
+    run_controller: PD force and torque on the pose error, the operational-space matrices, decoupled wrench,
+    Jacobian transpose plus gravity compensation plus nullspace posture, clipped as robot.control clips."""
     if gather:
         for r in range(3):
             ref_pos[r] = site_xpos[site, r]
@@ -350,23 +350,28 @@ def _operational_space_terms(
             joint_vel[j] = qvel[dof]
             for k in range(dofs.size):
                 mass[j, k] = full_mass[dof, dofs[k]]
+        ref_vel_pos[:] = np.dot(jacp, qvel)
+        ref_vel_ori[:] = np.dot(jacr, qvel)
+    base_vel_pos, base_vel_ori = np.dot(centre_jacp, qvel), np.dot(centre_jacr, qvel)
     ori_error = orientation_error(desired_ori, ref_ori)
+    force, torque = np.empty(3), np.empty(3)
     for i in range(3):
-        desired[i] = (desired_pos[i] - ref_pos[i]) * kp[i] + -(ref_vel_pos[i] - base_vel_pos[i]) * kd[i]
-        desired[3 + i] = ori_error[i] * kp[3 + i] + -(ref_vel_ori[i] - base_vel_ori[i]) * kd[3 + i]
-    _, lambda_pos[:, :], lambda_ori[:, :], nullspace[:, :] = opspace_matrices(mass, J_full, J_pos, J_ori)
+        force[i] = (desired_pos[i] - ref_pos[i]) * kp[i] + -(ref_vel_pos[i] - base_vel_pos[i]) * kd[i]
+        torque[i] = ori_error[i] * kp[3 + i] + -(ref_vel_ori[i] - base_vel_ori[i]) * kd[3 + i]
+    _, lambda_pos, lambda_ori, nullspace = opspace_matrices(mass, J_full, J_pos, J_ori)
+    wrench = np.concatenate((np.dot(lambda_pos, force), np.dot(lambda_ori, torque)))
+    torques = np.dot(J_full.T, wrench)
+    posture = nullspace_torques(mass, nullspace, initial_joint, joint_pos, joint_vel)
+    for i in range(dofs.size):
+        command = (torques[i] + qfrc_bias[dofs[i]]) + posture[i]
+        if command < low[i]:  # np.clip, NaN kept
+            command = low[i]
+        elif command > high[i]:
+            command = high[i]
+        ctrl[actuators[i]] = command
 
 
 @numba.njit(cache=True)
-def _write_torques(
-    torques, qfrc_bias, dofs, mass, nullspace, initial_joint, joint_pos, joint_vel, low, high, ctrl, actuators,
-):  # fmt: skip
-    """Gravity compensation and nullspace posture torques added, clipped to the actuators' range (np.clip)."""
-    posture = nullspace_torques(mass, nullspace, initial_joint, joint_pos, joint_vel)
-    for i in range(dofs.size):
-        torque = (torques[i] + qfrc_bias[dofs[i]]) + posture[i]
-        if torque < low[i]:
-            torque = low[i]
-        elif torque > high[i]:
-            torque = high[i]
-        ctrl[actuators[i]] = torque
+def _compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench):
+    """The matrix-vector products of the substep, taken as it takes them (for `_check_blas`)."""
+    return np.dot(site_jacobian, velocity), np.dot(inertia, force), np.dot(jacobian.T, wrench)
