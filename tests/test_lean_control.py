@@ -70,13 +70,15 @@ class _Pair:
         self.reference_obs = self.reference.reset()
         self.lean.reset(self.lean_env.reset())
 
-    def drive(self, actions, deviation: Deviation) -> Deviation:
-        """Step both envs with `actions`: an array, or a function of (step, reference env) for closed loops."""
+    def drive(self, actions, deviation: Deviation, rewards: bool = True) -> Deviation:
+        """Step both envs with `actions`: an array, or a function of (step, reference env) for closed loops;
+        `rewards`: ask the lean step for robosuite's reward after every step (else never)."""
         steps = range(len(actions)) if not callable(actions) else range(actions.steps)
         for step in steps:
             action = actions(step, self.reference) if callable(actions) else actions[step]
             self.reference_obs, reference_reward, _, _ = self.reference.step(action)
-            lean_reward = self.lean.step(action)
+            self.lean.step(action)
+            lean_reward = self.lean.reward(action) if rewards else reference_reward
             self.compare(step, reference_reward, lean_reward, deviation)
         deviation.steps += len(steps)
         return deviation
@@ -188,7 +190,7 @@ def test_lean_step_matches_robosuite_for_a_few_steps(pair):
         pair.reset(seed)
         size = pair.reference.action_dim
         rng = np.random.default_rng(seed)
-        pair.drive(contact_walk(rng, 25, size), deviation)
+        pair.drive(contact_walk(rng, 25, size), deviation, rewards=seed == 0)
     _check(deviation, pair.name)
 
 
@@ -198,7 +200,8 @@ def test_lean_step_matches_robosuite_over_full_horizons(pair):
     deviation = Deviation()
     for seed, make_actions in ((0, random_actions), (1, contact_walk)):
         pair.reset(seed)
-        pair.drive(make_actions(np.random.default_rng(seed), 1000, pair.reference.action_dim), deviation)
+        actions = make_actions(np.random.default_rng(seed), 1000, pair.reference.action_dim)
+        pair.drive(actions, deviation, rewards=seed == 1)  # a reward never asked for changes nothing either
     pair.reset(2)
     reach = ScriptedReach(pair.target, 1000, np.random.default_rng(2))
     pair.drive(reach, deviation)

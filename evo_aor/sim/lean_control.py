@@ -3,38 +3,48 @@
 `LeanStep(env, observed)` stands in for `env.step(action)`. Per control step it does what robosuite 1.5
 does, in the same order and with the same float operations:
 
-- each of the `control_timestep / model_timestep` substeps runs `mj_step1`, writes the arm's OSC torques
-  and the gripper command to `data.ctrl`, then `mj_step2`;
-- on the first (policy) substep robosuite's own controllers set the goals (`set_goal`: input clipping and
-  scaling, the goal pose in the base frame, the gripper's stateful `format_action`); the arm state they
-  read comes from MuJoCo as their update() would fill it, or is the state they hold when robosuite would
-  skip that update (the first step after a reset);
-- the torques come from robosuite's own compiled kernels (`orientation_error`, `opspace_matrices`,
-  `nullspace_torques`) on arrays MuJoCo fills in place (`mj_jacSite`, `mj_fullM`), with the elementwise
-  arithmetic and copies around them compiled alongside, and the matrix-vector products robosuite takes in
-  numpy taken in numpy (its BLAS, with robosuite's array layouts, so the sums run in the same order);
-- after the substeps, `env.timestep`, `env.cur_time` and `env._post_action(action)`: the reward and
-  whatever a task does there (Wipe removes wiped markers, PickPlace and NutAssembly record placed objects).
+- the first (policy) substep: `mj_step1`; the goals as robosuite's controllers set them (input clipping
+  and scaling, the goal pose from the achieved pose in the base frame, the gripper's stateful
+  `format_action`), computed with robosuite's own transform functions from the arm state its update()
+  would read, or from the state it holds when robosuite skips that update (the first step after a reset);
+  the arm's torques and the gripper command into `data.ctrl`; `mj_step2`;
+- the other substeps in one compiled call: `mj_step1`, the arm state from MuJoCo into preallocated arrays
+  (`mj_jacSite`, `mj_fullM`, robosuite's fancy-indexed copies), the torques, `mj_step2`;
+- the torques are robosuite's run_controller: its own compiled kernels (`orientation_error`,
+  `opspace_matrices`, `nullspace_torques`), the elementwise arithmetic around them in its element order,
+  and its matrix-vector products, which it takes in numpy and this takes in numba: numba's BLAS must sum as
+  numpy's does, which `LeanStep` checks, and the arrays keep robosuite's layouts (a layout picks the BLAS
+  kernel, so the order of the sums);
+- after the substeps, `env.timestep`, `env.cur_time`, `env.done`, and `env._post_action(action)` where an
+  env changes state there (Wipe removes the markers it wiped); elsewhere the reward, a function of the state,
+  is computed when `reward` asks for it, before the next step, as robosuite computes it after the substeps.
 
 Left out is what nothing reads: the refresh of every observable at every substep and the observation
 dict (the `observed` observables are sampled on robosuite's own schedule instead, by a copy of their
 shared timer), the robot's history buffers (`recent_*`, pushed on the policy substep and read only by
-Wipe's reward: for Wipe the policy substep is robosuite's own `robot.control`), and the gripper command's
-recomputation at every substep (it depends on the goal only, so it is written once per step). What this
-does not reproduce (another controller or impedance mode, a moving base, observable noise or delay) is
-refused at construction with `UnsupportedEnv`.
+Wipe's reward: for Wipe the policy substep is robosuite's own `robot.control`), the gripper command's
+recomputation at every substep (it depends on the goal only, so it is written once per step), and the
+joint copies robosuite's controllers make for nothing. What this does not reproduce (another controller
+or impedance mode, a moving base, observable noise or delay) is refused at construction with
+`UnsupportedEnv`.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numba
 import numpy as np
+from llvmlite import binding
+from numba import types
 from robosuite.controllers.composite.composite_controller import CompositeController
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController
 from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
+from robosuite.environments.base import MujocoEnv
 from robosuite.environments.manipulation.wipe import Wipe
 from robosuite.robots.fixed_base_robot import FixedBaseRobot
+from robosuite.utils import transform_utils as T
 from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 from robosuite.utils.observables import NO_CORRUPTION, NO_DELAY, NO_FILTER
 
@@ -55,8 +65,13 @@ class LeanStep:
         # robosuite's environments read the robot's history buffers (recent_*, pushed on the policy substep)
         # only in Wipe's reward; elsewhere they are left out.
         self._reads_history = isinstance(env, Wipe)
+        # The reward is a function of the state after the step, so it can wait until asked, except where the
+        # env changes state after a step: then robosuite's _post_action runs in the step. In robosuite 1.5 that
+        # is Wipe (its reward removes the wiped markers, its _post_action updates the force bias), the one env
+        # that overrides _post_action.
+        self._post_action_in_step = type(env)._post_action is not MujocoEnv._post_action
+        self._reward: float | None = None
         self.observation: dict[str, np.ndarray] = {}
-        self._arms: list[_Arm] = []
         self._grippers: list[_Gripper] = []
 
     def reset(self, observation: dict) -> None:
@@ -64,22 +79,25 @@ class LeanStep:
         env = self.env
         self._model, self._data = env.sim.model._model, env.sim.data._data
         self._robot = env.robots[0]
+        self._robot_action_dim = self._robot.action_dim
         self._composite = self._robot.composite_controller
-        self._arms, self._grippers = [], []
+        self._grippers = []
         for part, controller in self._composite.part_controllers.items():
             if not self._robot._enabled_parts.get(part, False):
                 continue
             actuators = self._robot._ref_actuators_indexes_dict[part]
+            split = self._composite._action_split_indexes[part]
             if isinstance(controller, OperationalSpaceController):
-                self._arms.append(_Arm(self._model, self._data, controller, actuators))
+                self._arm = _Arm(self._model, self._data, controller, actuators, split)
             else:
-                self._grippers.append(_Gripper(self._model, controller, actuators))
+                gripper = self._composite.grippers[part]
+                self._grippers.append(_Gripper(self._model, controller, actuators, split, gripper))
         self._sensors = [env._observables[name] for name in self.observed]
         self._clock = _Clock(self._sensors, env.model_timestep)
         self.observation = {name: observation[name] for name in self.observed}
 
-    def step(self, action) -> float:
-        """One control step, as `env.step(action)`; returns robosuite's reward."""
+    def step(self, action) -> None:
+        """One control step, as `env.step(action)` takes it; `reward` gives what it would return."""
         env, model, data = self.env, self._model, self._data
         if env.done:
             raise ValueError("executing action in terminated episode")
@@ -88,58 +106,66 @@ class LeanStep:
                 f"environment got invalid action dimension -- expected {env.action_dim}, got {len(action)}"
             )
         env.timestep += 1
+        samples = self._clock.samples(self.substeps)  # the substeps after which robosuite's observables sample
         mujoco.mj_step1(model, data)
         self._policy_substep(action)
         mujoco.mj_step2(model, data)
-        self._sample()
-        for _ in range(self.substeps - 1):
-            mujoco.mj_step1(model, data)
-            for arm in self._arms:
-                arm.observe(model, data)
-                arm.apply(gather=True)
-            mujoco.mj_step2(model, data)
-            self._sample()
-        env.cur_time += env.control_timestep
-        reward, _, _ = env._post_action(action)
-        return reward
-
-    def _policy_substep(self, action) -> None:
-        """The first substep: robosuite's goals, then the commands from the state its controllers use."""
-        model, data = self._model, self._data
-        robot_action = action[: self._robot.action_dim]
-        if self._reads_history:
-            self._robot.control(robot_action, policy_step=True)  # robosuite's own, history buffers included
-            for arm in self._arms:
-                arm.aim()
-            return
-        held = [not arm.controller.new_update for arm in self._arms]  # robosuite skips its update then
-        for arm, stale in zip(self._arms, held, strict=True):
-            if not stale:
-                arm.observe(model, data)
-                arm.hand_over(data)
-        self._composite.update_state()
-        self._composite.set_goal(robot_action)
-        for arm, stale in zip(self._arms, held, strict=True):
-            arm.aim()
-            if stale:
-                arm.take_over()
-            arm.apply(gather=not stale)
-            arm.controller.new_update = True  # as robosuite's run_controller leaves it
-        for gripper in self._grippers:
-            gripper.apply(data)
-
-    def _sample(self) -> None:
-        if self._clock.tick():
+        done = 1
+        for substep in sorted(samples):
+            if substep >= done:
+                self._arm.run(substep + 1 - done)
+                done = substep + 1
             self.observation = {
                 name: _observed_value(sensor) for name, sensor in zip(self.observed, self._sensors, strict=True)
             }
+        if done < self.substeps:
+            self._arm.run(self.substeps - done)
+        env.cur_time += env.control_timestep
+        if self._post_action_in_step:
+            self._reward, _, _ = env._post_action(action)
+        else:
+            self._reward = None
+            env.done = env.timestep >= env.horizon and not env.ignore_done  # the rest of robosuite's _post_action
+
+    def reward(self, action) -> float:
+        """robosuite's reward for the step just taken (ask before the next step)."""
+        if self._reward is None:
+            self._reward = self.env.reward(action)
+        return self._reward
+
+    def _policy_substep(self, action) -> None:
+        """The first substep: robosuite's goals, then the commands from the state its controllers use."""
+        robot_action = action[: self._robot_action_dim]
+        if self._reads_history:
+            self._robot.control(robot_action, policy_step=True)  # robosuite's own, history buffers included
+            self._arm.aim()
+            return
+        arm = self._arm
+        stale = not arm.controller.new_update  # robosuite skips its update then and uses what it holds
+        if not stale:
+            arm.hand_over()
+        self._composite.update_state()
+        arm.set_goal(robot_action)
+        for gripper in self._grippers:
+            gripper.set_goal(robot_action)
+        arm.aim()
+        if stale:
+            arm.take_over()
+        arm.apply(gather=not stale)
+        arm.controller.new_update = True  # as robosuite's run_controller leaves it
+        for gripper in self._grippers:
+            gripper.apply(self._data)
 
 
 class _Arm:
     """One OSC_POSE arm: index and gain constants, buffers MuJoCo fills, and robosuite's controller."""
 
-    def __init__(self, model, data, controller: OperationalSpaceController, actuators: list[int]):
+    def __init__(self, model, data, controller: OperationalSpaceController, actuators: list[int], split):
         self.controller = controller
+        self.start, self.end = split  # its part of the robot's action
+        if controller._goal_update_mode != "achieved":
+            raise UnsupportedEnv("only goals relative to the achieved pose (robosuite's default) are reproduced")
+        self._origin_inverse = None
         self.dofs = np.array(controller.qvel_index, dtype=np.int64)
         self.qpos_index = np.array(controller.qpos_index, dtype=np.int64)
         self.actuators = np.array(actuators, dtype=np.int64)
@@ -151,6 +177,7 @@ class _Arm:
             raise UnsupportedEnv("the arm's base moves; the lean step needs a fixed base")
         self.kp, self.kd = controller.kp, controller.kd
         self.initial_joint = controller.initial_joint
+        self._model_address, self._data_address = model._address, data._address
         # MuJoCo's arrays, viewed once (each attribute access builds a new view).
         self._qpos, self._qvel, self._qM, self._qfrc_bias = data.qpos, data.qvel, data.qM, data.qfrc_bias
         self._site_xpos, self._site_xmat, self._ctrl = data.site_xpos, data.site_xmat, data.ctrl
@@ -169,18 +196,11 @@ class _Arm:
         self.joint_pos, self.joint_vel = np.zeros_like(c.joint_pos), np.zeros_like(c.joint_vel)
         self.mass = np.zeros_like(c.mass_matrix)
 
-    def observe(self, model, data) -> None:
-        """The MuJoCo side of robosuite's controller update: the reference site's Jacobian, the mass matrix."""
-        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.site)
-        mujoco.mj_fullM(model, self._full_mass, self._qM)
-
-    def hand_over(self, data) -> None:
-        """Fill the controller's reference pose (all its set_goal reads) as its update() would, and mark it
-        updated, so that robosuite's set_goal computes the goal without redoing the update."""
+    def hand_over(self) -> None:
+        """Fill the controller's reference pose (all a goal is computed from) as its update() would."""
         c = self.controller
         np.copyto(c.ref_pos, self._site_xpos[self.site])
         np.copyto(c.ref_ori_mat, self._site_xmat[self.site].reshape(3, 3))
-        c.new_update = False
 
     def take_over(self) -> None:
         """Use the state the controller holds (robosuite does, on the first step after a reset)."""
@@ -199,35 +219,78 @@ class _Arm:
         ):
             np.copyto(mine, held)
 
+    def set_goal(self, robot_action) -> None:
+        """robosuite's OSC set_goal for a fixed-impedance delta in the base frame, from the achieved pose:
+        its operations in its order (transform_utils), the base's inverse pose taken once per episode."""
+        c = self.controller
+        scaled = c.scale_action(robot_action[self.start : self.end])
+        if self._origin_inverse is None:  # the base is fixed: every step would compute the same matrix
+            self._origin_inverse = T.pose_inv(T.make_pose(c.origin_pos, c.origin_ori))
+        world_frame = np.eye(4)
+        world_frame[:3, 3] = c.ref_pos
+        c.goal_pos = T.pose_in_A_to_pose_in_B(world_frame, self._origin_inverse)[:3, 3] + scaled[0:3]
+        in_base = T.pose_in_A_to_pose_in_B(T.make_pose(c.ref_pos, c.ref_ori_mat), self._origin_inverse)[:3, :3]
+        c.goal_ori = np.dot(T.quat2mat(T.axisangle2quat(scaled[3:6])), in_base)
+
     def aim(self) -> None:
         """This control step's goal in the world frame (the base is fixed, so it holds for every substep)."""
         c = self.controller
         self.desired_pos = c.origin_pos + np.dot(c.origin_ori, c.goal_pos)
         self.desired_ori = np.dot(c.origin_ori, c.goal_ori)
 
+    def run(self, count: int) -> None:
+        """`count` whole substeps (mj_step1, torques, mj_step2) in one compiled call."""
+        _osc_substeps(
+            count, self._model_address, self._data_address, self.site, self._jacp, self._jacr, self._full_mass,
+            self._qM, self._site_xpos, self._site_xmat, self._qpos, self._qvel, self.dofs, self.qpos_index,
+            self._centre_jacp, self._centre_jacr, self._qfrc_bias, self.ref_pos, self.ref_ori, self.ref_vel_pos,
+            self.ref_vel_ori, self.J_full, self.J_pos, self.J_ori, self.joint_pos, self.joint_vel, self.mass,
+            self.desired_pos, self.desired_ori, self.kp, self.kd, self.initial_joint, self.ctrl_low, self.ctrl_high,
+            self.actuators, self._ctrl,
+        )  # fmt: skip
+
     def apply(self, gather: bool) -> None:
         """robosuite's OSC torques (uncoupled position and orientation, nullspace posture) into data.ctrl;
-        `gather`: take the arm's state from MuJoCo's arrays first (else it is already in place)."""
+        `gather`: first take the arm's state from MuJoCo as robosuite's controller update does (else the
+        state in place is used)."""
         _osc_torques(
-            gather, self._site_xpos, self._site_xmat, self.site, self._jacp, self._jacr, self._qpos, self._qvel,
-            self._full_mass, self.dofs, self.qpos_index, self._centre_jacp, self._centre_jacr, self._qfrc_bias,
-            self.ref_pos, self.ref_ori, self.ref_vel_pos, self.ref_vel_ori, self.J_full, self.J_pos, self.J_ori,
-            self.joint_pos, self.joint_vel, self.mass, self.desired_pos, self.desired_ori, self.kp, self.kd,
-            self.initial_joint, self.ctrl_low, self.ctrl_high, self.actuators, self._ctrl,
+            gather, self._model_address, self._data_address, self.site, self._jacp, self._jacr, self._full_mass,
+            self._qM, self._site_xpos, self._site_xmat, self._qpos, self._qvel, self.dofs, self.qpos_index,
+            self._centre_jacp, self._centre_jacr, self._qfrc_bias, self.ref_pos, self.ref_ori, self.ref_vel_pos,
+            self.ref_vel_ori, self.J_full, self.J_pos, self.J_ori, self.joint_pos, self.joint_vel, self.mass,
+            self.desired_pos, self.desired_ori, self.kp, self.kd, self.initial_joint, self.ctrl_low, self.ctrl_high,
+            self.actuators, self._ctrl,
         )  # fmt: skip
 
 
 class _Gripper:
     """A gripper under robosuite's GRIP controller: its command depends on the goal only."""
 
-    def __init__(self, model, controller: SimpleGripController, actuators: list[int]):
-        self.controller = controller
+    def __init__(self, model, controller: SimpleGripController, actuators: list[int], split, gripper):
+        self.controller, self.gripper = controller, gripper
+        self.start, self.end = split  # its part of the robot's action
         self.actuators = np.array(actuators, dtype=int)
         self.ctrl_low = model.actuator_ctrlrange[actuators, 0]
         self.ctrl_high = model.actuator_ctrlrange[actuators, 1]
+        ctrl_range = np.stack([controller.actuator_min, controller.actuator_max], axis=-1)
+        self.bias = 0.5 * (ctrl_range[:, 1] + ctrl_range[:, 0])  # as its run_controller computes them
+        self.weight = 0.5 * (ctrl_range[:, 1] - ctrl_range[:, 0])
+
+    def set_goal(self, robot_action) -> None:
+        """robosuite's: the gripper model's stateful format_action, then the controller's scaling; the joint
+        state its update() would copy on the way is read by nothing."""
+        c = self.controller
+        goal = self.gripper.format_action(robot_action[self.start : self.end])
+        c.goal_qvel = c.scale_action(goal) if c.use_action_scaling else goal
 
     def apply(self, data) -> None:
-        command = self.controller.run_controller()
+        """robosuite's run_controller (the command is bias + weight * goal when scaled), clipped as
+        robot.control clips; the joint state its update() would copy is read by nothing."""
+        c = self.controller
+        command = np.array(c.goal_qvel)
+        if c.use_action_scaling:
+            command = self.bias + self.weight * command
+        c.new_update = True  # as its run_controller leaves it
         data.ctrl[self.actuators] = np.clip(command, self.ctrl_low, self.ctrl_high)
 
 
@@ -246,17 +309,21 @@ class _Clock:
             ):
                 raise UnsupportedEnv(f"observable {sensor.name} keeps its own sampling schedule")
 
-    def tick(self) -> bool:
-        """One substep passed; True when the observables would take a new value now."""
-        self.elapsed += self.timestep
-        sample = not self.sampled and self.period >= self.elapsed
-        if sample:
-            self.sampled = True
-        if self.elapsed >= self.period:
-            sample = sample or not self.sampled
-            self.elapsed %= self.period
-            self.sampled = False
-        return sample
+    def samples(self, substeps: int) -> set[int]:
+        """Advance by a control step of `substeps`; the substeps after which the observables take a value."""
+        taken = set()
+        for substep in range(substeps):
+            self.elapsed += self.timestep
+            sample = not self.sampled and self.period >= self.elapsed
+            if sample:
+                self.sampled = True
+            if self.elapsed >= self.period:
+                sample = sample or not self.sampled
+                self.elapsed %= self.period
+                self.sampled = False
+            if sample:
+                taken.add(substep)
+        return taken
 
 
 def _observed_value(observable) -> np.ndarray:
@@ -270,8 +337,11 @@ def _check_env(env, observed: tuple[str, ...]) -> None:
         raise UnsupportedEnv("the lean step drives exactly one fixed-base robot")
     if type(env.robots[0].composite_controller) is not CompositeController:
         raise UnsupportedEnv("the lean step reproduces robosuite's BASIC composite controller only")
-    for part, controller in env.robots[0].composite_controller.part_controllers.items():
+    controllers = env.robots[0].composite_controller.part_controllers
+    for part, controller in controllers.items():
         _check_controller(part, controller)
+    if sum(isinstance(c, OperationalSpaceController) for c in controllers.values()) != 1:
+        raise UnsupportedEnv("the lean step drives exactly one arm")
     if not env.lite_physics:
         raise UnsupportedEnv("the lean step reproduces lite_physics=True (mj_step1/mj_step2 substeps)")
     if env.has_renderer or env.viewer is not None:
@@ -312,6 +382,8 @@ def _check_controller(part: str, controller) -> None:
             and c.uncoupling
             and c.interpolator_pos is None
             and c.interpolator_ori is None
+            and c.position_limits is None
+            and c.orientation_limits is None
             and c.lite_physics
         )
         if not plain:
@@ -325,10 +397,39 @@ def _check_controller(part: str, controller) -> None:
 
 # -- the compiled substep ------------------------------------------------------------------------------------
 
+# MuJoCo's own functions, called from the compiled substeps by name (the library its Python bindings loaded),
+# pointers passed as integers. Called this way MuJoCo's errors are not turned into Python exceptions: an
+# mjERROR in mj_step1/mj_step2 (none arises for a valid model short of memory exhaustion) ends the process.
+binding.load_library_permanently(next(Path(mujoco.__file__).parent.glob("libmujoco.so*")).as_posix())
+_mj_jacSite = types.ExternalFunction(
+    "mj_jacSite", types.void(types.uintp, types.uintp, types.uintp, types.uintp, types.intc)
+)
+_mj_fullM = types.ExternalFunction("mj_fullM", types.void(types.uintp, types.uintp, types.uintp))
+_mj_step1 = types.ExternalFunction("mj_step1", types.void(types.uintp, types.uintp))
+_mj_step2 = types.ExternalFunction("mj_step2", types.void(types.uintp, types.uintp))
+
+
+@numba.njit(cache=True)
+def _osc_substeps(
+    count, model, data, site, jacp, jacr, full_mass, qM, site_xpos, site_xmat, qpos, qvel, dofs, qpos_index,
+    centre_jacp, centre_jacr, qfrc_bias,
+    ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori, joint_pos, joint_vel, mass,
+    desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
+):  # fmt: skip
+    """`count` whole substeps: mj_step1, the arm's torques, mj_step2."""
+    for _ in range(count):
+        _mj_step1(model, data)
+        _osc_torques(
+            True, model, data, site, jacp, jacr, full_mass, qM, site_xpos, site_xmat, qpos, qvel, dofs, qpos_index,
+            centre_jacp, centre_jacr, qfrc_bias, ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori,
+            joint_pos, joint_vel, mass, desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
+        )  # fmt: skip
+        _mj_step2(model, data)
+
 
 @numba.njit(cache=True)
 def _osc_torques(
-    gather, site_xpos, site_xmat, site, jacp, jacr, qpos, qvel, full_mass, dofs, qpos_index,
+    gather, model, data, site, jacp, jacr, full_mass, qM, site_xpos, site_xmat, qpos, qvel, dofs, qpos_index,
     centre_jacp, centre_jacr, qfrc_bias,
     ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori, joint_pos, joint_vel, mass,
     desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
@@ -337,6 +438,8 @@ def _osc_torques(
     run_controller: PD force and torque on the pose error, the operational-space matrices, decoupled wrench,
     Jacobian transpose plus gravity compensation plus nullspace posture, clipped as robot.control clips."""
     if gather:
+        _mj_jacSite(model, data, jacp.ctypes.data, jacr.ctypes.data, site)
+        _mj_fullM(model, full_mass.ctypes.data, qM.ctypes.data)
         for r in range(3):
             ref_pos[r] = site_xpos[site, r]
             for c in range(3):

@@ -154,7 +154,8 @@ class Simulation:
     def step(self, action: np.ndarray) -> float:
         """Apply one control step; returns the env's reward."""
         if self.lean is not None:
-            reward = self.lean.step(action)
+            self.lean.step(action)
+            reward = self.lean.reward(action)
             self._observation = self.lean.observation
         else:
             self._observation, reward, _, _ = self.env.step(action)
