@@ -123,6 +123,7 @@ class _EpisodeRunner:
         self._policy_ms: list[float] = []
         self._gripper_command = -1.0  # open, until the policy says otherwise
         self._physics_s = 0.0
+        self._policy_wall_s = 0.0  # in policy.step, renders excluded
         self._render_s = 0.0
         self._startup_s = 0.0
         self._truth_s = 0.0
@@ -165,7 +166,9 @@ class _EpisodeRunner:
         for step in range(horizon):
             self._frame_cache = {}
             try:
+                policy_started, render_before = time.perf_counter(), self._render_s
                 reply = policy.step(step, proprio, self._agent_frame)
+                self._policy_wall_s += time.perf_counter() - policy_started - (self._render_s - render_before)
             except PolicyFailure as failure:
                 outcome.failure, outcome.failure_mode = f"step {step}: {failure}", failure.kind
                 break
@@ -374,6 +377,12 @@ class _EpisodeRunner:
             "render_ms_per_render": round(1000 * self._render_s / max(outcome.renders, 1), 3),
             "diagnostics_ms_per_step": round(1000 * self._truth_s / max(outcome.steps, 1), 3),
             "policy_startup_s": round(self._startup_s, 3),
+            # What a step costs beyond the policy's own time: pipes, JSON, the policy process's bookkeeping.
+            "policy_round_trip_ms_per_step": round(
+                (1000 * self._policy_wall_s - sum(t for t in self._policy_ms if np.isfinite(t)))
+                / max(outcome.steps, 1),
+                3,
+            ),
         }
         outcome.trace = self.trace
         if outcome.success:
