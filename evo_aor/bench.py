@@ -24,6 +24,7 @@ import argparse
 import ast
 import contextlib
 import io
+import multiprocessing
 import os
 import sys
 import time
@@ -381,7 +382,10 @@ def main(argv: list[str] | None = None) -> int:
     seeds = parse_seeds(args.seeds)
     source = Program.from_file(args.program).source
     print(f"program {args.program}, seeds {args.seeds}, {args.workers} workers (all busy); {_load()}", flush=True)
-    for line in report_steps(control_step_times(source, seeds, args.horizon, args.rounds)):
+    # In a process of its own: MuJoCo's renderer in this one would be inherited, broken, by forked workers.
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        times = pool.submit(control_step_times, source, seeds, args.horizon, args.rounds).result()
+    for line in report_steps(times):
         print(line, flush=True)
     print(f"after the control-step timing: {_load()}", flush=True)
     threads = _choose_render_threads(args, source, seeds)
