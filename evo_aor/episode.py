@@ -9,6 +9,7 @@ optionally saves key frames (agentview plus a side view the policy never sees). 
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -86,6 +87,12 @@ def simulation_for(task: Task, image_size: int = 256, physics: str = "lean") -> 
     return _SIMULATIONS[key]
 
 
+@functools.lru_cache(maxsize=64)
+def _program(source: str) -> Program:
+    """A worker runs a program's episodes one after another: parse, validate and hash its source once."""
+    return Program(source)
+
+
 def run_episode(
     program: Program | str,
     task: Task | str,
@@ -96,7 +103,7 @@ def run_episode(
 ) -> EpisodeOutcome:
     """Run `program` on `task` from `seed`; frames are saved under `frames_dir` only when given, and
     `on_step` (if given) is called after every control step."""
-    program = program if isinstance(program, Program) else Program(program)
+    program = program if isinstance(program, Program) else _program(program)
     task = get_task(task) if isinstance(task, str) else task
     runner = _EpisodeRunner(program, task, int(seed), config, Path(frames_dir) if frames_dir else None, on_step)
     return runner.run()
