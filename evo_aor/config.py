@@ -11,6 +11,7 @@ import tomli_w
 from evo_aor.sandbox.layers import parse_layers
 
 MUTATORS = ("tune", "llm")
+PHYSICS = ("lean", "robosuite")  # how a control step runs: the lean step, or robosuite's env.step
 SELECTIONS = ("boltzmann", "rank")
 RESTART_MODES = ("reseed", "explore")
 EVIDENCE_PRESETS = ("paper", "standard", "full")  # evo_aor.mutators.llm.evidence.PRESETS
@@ -19,8 +20,9 @@ LEGACY_KEYS = {"oracle_diagnostics": ("evidence", {True: "full", False: "standar
 DEFAULT_MODEL = "claude-sonnet-5-5"  # the newest Sonnet the installed anthropic SDK lists
 
 
-# Settings of where a run executes, not of what it searches: a resume may change them.
-MACHINE_SETTINGS = ("islands_dir", "prompts_dir", "scheduler", "backend", "workers", "allow_weaker_sandbox")
+# Settings of where and how a run executes, not of what it searches: a resume may change them (both
+# physics give the same episodes).
+MACHINE_SETTINGS = ("islands_dir", "prompts_dir", "scheduler", "backend", "workers", "allow_weaker_sandbox", "physics")
 
 
 class ConfigError(ValueError):
@@ -59,6 +61,7 @@ class SearchConfig:
     single_lineage: bool = False  # the paper's AOR loop: one island, always mutate the current best
     independent: bool = False  # best of N: one island, every child from the founder, no memory of the others
     horizon: int | None = None  # episode horizon override (None: the task's default)
+    physics: str = "lean"  # lean: the lean control step; robosuite: robosuite's own env.step
     step_budget_ms: float = 100.0
     step_hard_limit_s: float = 2.0  # a policy step longer than this is killed (timeout)
     policy_load_limit_s: float = 30.0  # start-up, module body, __init__ and reset
@@ -101,7 +104,8 @@ class SearchConfig:
         return tomli_w.dumps({k: v for k, v in asdict(self).items() if v is not None})
 
     def comparable(self) -> dict:
-        """What must match for a resume: everything but where files are found."""
+        """What must match for a resume: everything but where files are found and how episodes are run
+        (the lean step and robosuite's give the same episodes)."""
         data = asdict(self)
         for key in MACHINE_SETTINGS:
             data.pop(key)
@@ -178,6 +182,8 @@ def _problems(config: SearchConfig):
         yield f"unknown selection {config.selection!r} (known: {', '.join(SELECTIONS)})"
     if config.evidence not in EVIDENCE_PRESETS:
         yield f"unknown evidence preset {config.evidence!r} (known: {', '.join(EVIDENCE_PRESETS)})"
+    if config.physics not in PHYSICS:
+        yield f"unknown physics {config.physics!r} (known: {', '.join(PHYSICS)})"
     if config.restart_mode not in RESTART_MODES:
         yield f"unknown restart_mode {config.restart_mode!r} (known: {', '.join(RESTART_MODES)})"
     if config.backend not in ("loky", "dask", "inline"):

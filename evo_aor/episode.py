@@ -9,6 +9,7 @@ optionally saves key frames (agentview plus a side view the policy never sees). 
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -42,6 +43,7 @@ class EpisodeConfig:
     wall_limit_s: float = 1800.0
     frame_every: int = 100  # key-frame interval in steps (when frames are saved)
     record_trace: bool = True  # keep phase, action, features and eef of every step
+    physics: str = "lean"  # lean: the lean control step; robosuite: robosuite's env.step (the reference)
 
     def horizon_for(self, task: Task) -> int:
         return self.horizon if self.horizon is not None else task.default_horizon
@@ -52,6 +54,7 @@ def episode_config_for(config: SearchConfig) -> EpisodeConfig:
     return EpisodeConfig(
         horizon=config.horizon,
         record_trace=False,
+        physics=config.physics,
         wall_limit_s=config.episode_wall_limit_s,
         limits=PolicyLimits(
             step_budget_ms=config.step_budget_ms,
@@ -76,15 +79,21 @@ class StepView:
     render: Callable[[str], np.ndarray]
 
 
-_SIMULATIONS: dict[tuple[str, int], Simulation] = {}
+_SIMULATIONS: dict[tuple[str, int, str], Simulation] = {}
 
 
-def simulation_for(task: Task, image_size: int = 256) -> Simulation:
-    """This process's env for `task`, built on first use and kept."""
-    key = (task.name, image_size)
+def simulation_for(task: Task, image_size: int = 256, physics: str = "lean") -> Simulation:
+    """This process's env for `task` stepped by `physics`, built on first use and kept."""
+    key = (task.name, image_size, physics)
     if key not in _SIMULATIONS:
-        _SIMULATIONS[key] = Simulation(task, image_size)
+        _SIMULATIONS[key] = Simulation(task, image_size, physics)
     return _SIMULATIONS[key]
+
+
+@functools.lru_cache(maxsize=64)
+def _program(source: str) -> Program:
+    """A worker runs a program's episodes one after another: parse, validate and hash its source once."""
+    return Program(source)
 
 
 def run_episode(
@@ -99,7 +108,7 @@ def run_episode(
     """Run `program` on `task` from `seed`; key frames are saved under `frames_dir` when given, or
     with `keep_frames` returned as PNG bytes in `outcome.frame_png` (a worker's way: the caller
     writes them with `rundir.save_key_frames`). `on_step` (if given) is called after every step."""
-    program = program if isinstance(program, Program) else Program(program)
+    program = program if isinstance(program, Program) else _program(program)
     task = get_task(task) if isinstance(task, str) else task
     runner = _EpisodeRunner(program, task, int(seed), config, keep_frames or frames_dir is not None, on_step)
     outcome = runner.run()
@@ -121,7 +130,7 @@ class _EpisodeRunner:
         self.program, self.task, self.seed, self.config = program, task, seed, config
         self.on_step = on_step
         self.frames_dir = seed_frames_dir(Path(), seed) if keep_frames else None  # relative
-        self.sim = simulation_for(task, config.image_size)
+        self.sim = simulation_for(task, config.image_size, config.physics)
         self.outcome = EpisodeOutcome(task=task.name, seed=seed, program_hash=program.code_hash, worker_pid=os.getpid())
         self.trace: list[dict] | None = [] if config.record_trace else None
         self._frame_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -129,6 +138,7 @@ class _EpisodeRunner:
         self._policy_ms: list[float] = []
         self._gripper_command = -1.0  # open, until the policy says otherwise
         self._physics_s = 0.0
+        self._policy_wall_s = 0.0  # in policy.step, renders excluded
         self._render_s = 0.0
         self._startup_s = 0.0
         self._truth_s = 0.0
@@ -179,7 +189,9 @@ class _EpisodeRunner:
         for step in range(horizon):
             self._frame_cache = {}
             try:
+                policy_started, render_before = time.perf_counter(), self._render_s
                 reply = policy.step(step, proprio, self._agent_frame)
+                self._policy_wall_s += time.perf_counter() - policy_started - (self._render_s - render_before)
             except PolicyFailure as failure:
                 outcome.failure, outcome.failure_mode = f"step {step}: {failure}", failure.kind
                 break
@@ -411,6 +423,12 @@ class _EpisodeRunner:
             "render_ms_per_render": round(1000 * self._render_s / max(outcome.renders, 1), 3),
             "diagnostics_ms_per_step": round(1000 * self._truth_s / max(outcome.steps, 1), 3),
             "policy_startup_s": round(self._startup_s, 3),
+            # What a step costs beyond the policy's own time: pipes, JSON, the policy process's bookkeeping.
+            "policy_round_trip_ms_per_step": round(
+                (1000 * self._policy_wall_s - sum(t for t in self._policy_ms if np.isfinite(t)))
+                / max(outcome.steps, 1),
+                3,
+            ),
         }
         outcome.trace = self.trace
         if outcome.success:

@@ -1,7 +1,8 @@
 """Score a policy program over seeded episodes: `evaluate(...)` and `python -m evo_aor.evaluate`.
 
     python -m evo_aor.evaluate PROGRAM.py --task stack --seeds 0:20 --workers 2 [--json OUT.json]
-                               [--frames DIR] [--horizon N] [--allow-weaker-sandbox LAYER[,LAYER]]
+                               [--frames DIR] [--horizon N] [--physics lean|robosuite]
+                               [--allow-weaker-sandbox LAYER[,LAYER]]
 
 A program is validated, then started and stepped once (the smoke test) before any episode runs;
 a program that fails either is rejected with a one-line reason. The smoke test's policy process
@@ -20,6 +21,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from evo_aor.cli import UsageError, run_cli
+from evo_aor.config import PHYSICS
 from evo_aor.episode import EpisodeConfig
 from evo_aor.evolution.stats import wilson_interval
 from evo_aor.outcome import EpisodeOutcome
@@ -162,6 +164,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", dest="json_out", help="write the results as JSON here")
     parser.add_argument("--frames", help="save key frames (PNG) under this directory")
     parser.add_argument(
+        "--physics",
+        default="lean",
+        help="lean: the lean control step (default); robosuite: robosuite's own env.step, the reference",
+    )
+    parser.add_argument(
         FLAG,
         dest="allow_weaker_sandbox",
         metavar="LAYER[,LAYER]",
@@ -178,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.horizon is not None and args.horizon < 1:
         raise UsageError(f"--horizon must be at least 1, got {args.horizon}")
+    if args.physics not in PHYSICS:
+        raise UsageError(f"unknown physics {args.physics!r} (known: {', '.join(PHYSICS)})")
     task = get_task(args.task).name
     seeds = parse_seeds(args.seeds)
     try:
@@ -185,7 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         raise UsageError(f"{FLAG}: {error}") from None
     program = Program.from_file(args.program)
-    config = EpisodeConfig(horizon=args.horizon, record_trace=False, limits=PolicyLimits(weaker_sandbox=weaker))
+    config = EpisodeConfig(
+        horizon=args.horizon, record_trace=False, physics=args.physics, limits=PolicyLimits(weaker_sandbox=weaker)
+    )
     backend = Backend(workers=args.workers)
     try:  # before the progress bar: its sandbox lines and its rejection stand on their own lines
         accepted = smoke_test(program, task, seeds[0], config, backend)
