@@ -254,7 +254,7 @@ def _parser() -> ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from evo_aor.tasks import get_task  # the simulator, once run_cli holds the secrets
+    from evo_aor.sim.tasks import get_task  # the simulator, once run_cli holds the secrets
 
     args = _parser().parse_args(argv)
     if args.export:

@@ -74,7 +74,7 @@ def every_step_frames(source: str) -> str:
 
 
 def _our_episode(source: str, seed: int, horizon: int | None, physics: str = "lean") -> dict:
-    from evo_aor.episode import EpisodeConfig, run_episode
+    from evo_aor.sim.episode import EpisodeConfig, run_episode
 
     outcome = run_episode(source, "stack", seed, EpisodeConfig(horizon=horizon, record_trace=False, physics=physics))
     if outcome.failure_mode == "sandbox":  # no program ran: timing it would measure nothing
@@ -94,8 +94,8 @@ def _our_episode_robosuite_step(source: str, seed: int, horizon: int | None) -> 
 
 
 def _warm(_: int) -> int:
-    from evo_aor.episode import simulation_for
-    from evo_aor.tasks import get_task
+    from evo_aor.sim.episode import simulation_for
+    from evo_aor.sim.tasks import get_task
 
     for physics in PHYSICS:
         simulation_for(get_task("stack"), physics=physics).reset(0)
@@ -107,14 +107,14 @@ def _warm(_: int) -> int:
 
 def _naive_episode(source: str, seed: int, horizon: int | None) -> dict:
     """What a plain robosuite user would write: a fresh camera env per episode, RGB-D every step."""
-    from evo_aor._robosuite import load_composite_controller_config, robosuite
+    from evo_aor.sim._robosuite import load_composite_controller_config, robosuite
 
     with contextlib.redirect_stdout(io.StringIO()):  # robosuite's wrappers print gym warnings on import
         from robosuite.utils import camera_utils
-    from evo_aor.camera import Camera
-    from evo_aor.observation import Observation
     from evo_aor.sandbox.restricted import PrintSink, load_program
-    from evo_aor.tasks import get_task
+    from evo_aor.sim.camera import Camera
+    from evo_aor.sim.observation import Observation
+    from evo_aor.sim.tasks import get_task
 
     task = get_task("stack")
     horizon = horizon or task.default_horizon
@@ -249,8 +249,8 @@ def control_step_times(source: str, seeds: list[int], horizon: int | None, round
     and the median ratio of lean to raw within a round."""
     import mujoco
 
-    from evo_aor.episode import EpisodeConfig, run_episode, simulation_for
-    from evo_aor.tasks import get_task
+    from evo_aor.sim.episode import EpisodeConfig, run_episode, simulation_for
+    from evo_aor.sim.tasks import get_task
 
     task = get_task("stack")
     reference, lean = (simulation_for(task, physics=physics) for physics in ("robosuite", "lean"))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import tomli_w
@@ -23,6 +23,31 @@ DEFAULT_MODEL = "claude-sonnet-5-5"  # the newest Sonnet the installed anthropic
 # Settings of where and how a run executes, not of what it searches: a resume may change them (both
 # physics give the same episodes).
 MACHINE_SETTINGS = ("islands_dir", "prompts_dir", "scheduler", "backend", "workers", "allow_weaker_sandbox", "physics")
+
+
+# The config's fields by what they set: `--help` lists flags under these headings and a run's
+# config.toml is written as these tables. A file may use the tables or flat keys, as earlier releases did.
+SECTIONS = {
+    "run": ("task", "mutator", "islands", "single_lineage", "independent", "seed"),
+    "budgets": ("budget", "max_episodes", "max_llm_calls", "max_cost_usd"),
+    "seeds": ("search_seeds", "selection_seeds", "held_out_seeds", "cascade_seeds"),
+    "sampling": ("selection", "temperature", "temperature_period", "archive_parent_probability"),
+    "restarts": ("migration_every", "stagnation_generations", "restart_mode", "periodic_reset_every"),
+    "limits": (
+        "horizon",
+        "step_budget_ms",
+        "step_hard_limit_s",
+        "policy_load_limit_s",
+        "episode_wall_limit_s",
+        "watchdog_s",
+        "worker_memory_mb",
+        "allow_weaker_sandbox",
+    ),
+    "language_model": ("llm", "model", "proposals_in_flight", "repair_rounds", "llm_backoff_s"),
+    "prompt_evidence": ("evidence", "failure_episodes"),
+    "machine": ("workers", "backend", "scheduler", "physics", "islands_dir", "prompts_dir"),
+}
+SECTION_OF = {name: section for section, names in SECTIONS.items() for name in names}
 
 
 class ConfigError(ValueError):
@@ -101,7 +126,13 @@ class SearchConfig:
         return parse_layers(self.allow_weaker_sandbox)
 
     def to_toml(self) -> str:
-        return tomli_w.dumps({k: v for k, v in asdict(self).items() if v is not None})
+        """The config as TOML tables, one per section; unset (None) settings left out."""
+        data = asdict(self)
+        tables = {
+            section: {name: data[name] for name in names if data[name] is not None}
+            for section, names in SECTIONS.items()
+        }
+        return tomli_w.dumps(tables)
 
     def comparable(self) -> dict:
         """What must match for a resume: everything but where files are found and how episodes are run
@@ -126,14 +157,39 @@ def load_config_file(path: str | Path) -> dict:
         raise ConfigError(f"no such config file: {path}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as error:
         raise ConfigError(f"cannot read config {path}: {error}") from None
+    try:
+        return flat_settings(data)
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
+
+
+def merged_sections(data: dict) -> dict:
+    """A parsed config file's section tables and flat keys in one dict, as recorded (for reading runs)."""
+    flat = {key: value for key, value in data.items() if not (key in SECTIONS and isinstance(value, dict))}
+    for section in SECTIONS.keys() & data.keys():
+        if isinstance(data[section], dict):
+            flat.update(data[section])
+    return flat
+
+
+def flat_settings(data: dict) -> dict:
+    """Settings by field name from a parsed config file: its section tables and flat keys merged,
+    keys of earlier releases renamed; an unknown key, or a key in another section's table, is an error."""
+    for section in SECTIONS.keys() & data.keys():
+        table = data[section]
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{section}] must be a table of settings, got {table!r}")
+        misplaced = sorted(key for key in table if SECTION_OF.get(key, section) != section)
+        if misplaced:
+            raise ConfigError(", ".join(f"{key} belongs in [{SECTION_OF[key]}]" for key in misplaced))
+    flat = merged_sections(data)
     for old, (new, values) in LEGACY_KEYS.items():
-        if old in data and new not in data:
-            data[new] = values[data.pop(old)]
-    known = {f.name for f in fields(SearchConfig)}
-    unknown = sorted(set(data) - known)
+        if old in flat and new not in flat:
+            flat[new] = values[flat.pop(old)]
+    unknown = sorted(set(flat) - SECTION_OF.keys())
     if unknown:
-        raise ConfigError(f"unknown key(s) in {path}: {', '.join(unknown)}")
-    return data
+        raise ConfigError(f"unknown key(s): {', '.join(unknown)}")
+    return flat
 
 
 def make_config(**settings) -> SearchConfig:

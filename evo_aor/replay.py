@@ -20,14 +20,14 @@ import imageio.v2 as imageio
 import numpy as np
 
 from evo_aor.cli import ArgumentParser, UsageError, run_cli
-from evo_aor.episode import EpisodeConfig, StepView, run_episode
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.paths import existing_path
 from evo_aor.program import Program
 from evo_aor.runs.results import episode_config, load
 from evo_aor.runs.rundir import program_file
-from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
-from evo_aor.tasks.base import CONTROL_FREQ
+from evo_aor.sim.episode import EpisodeConfig, StepView, run_episode
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
+from evo_aor.sim.tasks.base import CONTROL_FREQ
 
 FORMATS = (".mp4", ".gif")
 FONT = cv2.FONT_HERSHEY_SIMPLEX

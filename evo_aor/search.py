@@ -23,7 +23,16 @@ from typing import TYPE_CHECKING, get_args, get_type_hints
 
 from evo_aor.analysis.live import LiveView
 from evo_aor.cli import UsageError, run_cli
-from evo_aor.config import LEGACY_KEYS, MACHINE_SETTINGS, ConfigError, SearchConfig, load_config_file, make_config
+from evo_aor.config import (
+    LEGACY_KEYS,
+    MACHINE_SETTINGS,
+    SECTION_OF,
+    SECTIONS,
+    ConfigError,
+    SearchConfig,
+    load_config_file,
+    make_config,
+)
 from evo_aor.paths import seed_program_files
 from evo_aor.program import Program
 from evo_aor.runs.rundir import RunDirectory, create_run, discard_run, open_run
@@ -47,8 +56,8 @@ def run(
     """Run (or resume) a search; the Python API behind the CLI. Raises SandboxRefused when a sandbox
     layer is missing where episodes run and `config.allow_weaker_sandbox` does not name it. `pool`:
     workers shared with other searches (an ablation's), used and left open; else the config's own."""
-    from evo_aor.episode import episode_config_for
-    from evo_aor.tasks import get_task
+    from evo_aor.sim.episode import episode_config_for
+    from evo_aor.sim.tasks import get_task
     from evo_aor.workers.pool import Backend, EpisodePool
 
     config = make_config(**{f.name: getattr(config, f.name) for f in fields(config)})
@@ -128,7 +137,7 @@ def make_mutator(run_dir: RunDirectory) -> Mutator:
 
 def _parser() -> argparse.ArgumentParser:
     """Every SearchConfig field is a flag (--budget, --cascade-seeds, --single-lineage, ...)."""
-    from evo_aor.tasks import TASKS
+    from evo_aor.sim.tasks import TASKS
 
     parser = argparse.ArgumentParser(prog="python -m evo_aor.search", description=__doc__.splitlines()[0])
     parser.add_argument("task", nargs="?", help=f"{', '.join(TASKS)} (taken from the run on --resume)")
@@ -147,17 +156,19 @@ def add_config_flags(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ("
     """A flag per SearchConfig field but those in `skip`, defaulting to None (unset); other commands
     that start searches (the ablation) share them."""
     hints = get_type_hints(SearchConfig)
+    groups = {section: parser.add_argument_group(f"{section} settings") for section in SECTIONS}
     for field in fields(SearchConfig):
         if field.name in skip:
             continue
+        group = groups[SECTION_OF[field.name]]
         flag = "--" + field.name.replace("_", "-")
         kind = hints[field.name]
         if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
+            group.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
         else:
             base = next((t for t in get_args(kind) if t is not type(None)), kind)
             metavar = METAVARS.get(field.name, field.name.upper())
-            parser.add_argument(flag, type=base, default=None, metavar=metavar)
+            group.add_argument(flag, type=base, default=None, metavar=metavar)
     for old, (new, _) in LEGACY_KEYS.items():  # flags of earlier releases
         flag = "--" + old.replace("_", "-")
         parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=f"old form of --{new}")
@@ -185,7 +196,7 @@ def config_from_args(args: argparse.Namespace) -> SearchConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from evo_aor.tasks import TASKS, get_task  # the simulator, once run_cli holds the secrets
+    from evo_aor.sim.tasks import TASKS, get_task  # the simulator, once run_cli holds the secrets
 
     args = _parser().parse_args(argv)
     if args.resume:

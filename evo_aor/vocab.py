@@ -60,12 +60,8 @@ class Kind(StrEnum):
     MIGRATION = "migration"  # a copy of another island's best
     RESEED = "reseed"  # a copy of a founder, placed by a restart or a reset
 
-    @property
-    def is_copy(self) -> bool:
-        """Copies share their original's episodes and were not proposed by a mutator."""
-        return self in (Kind.MIGRATION, Kind.RESEED)
 
-
+# Copies share their original's episodes and were not proposed by a mutator.
 COPY_KINDS = frozenset({Kind.MIGRATION, Kind.RESEED})
 
 
@@ -101,7 +97,7 @@ class Event(StrEnum):
 
 
 class FailureMode(StrEnum):
-    """The category of a failed episode (evo_aor.diagnostics and the sandbox name them)."""
+    """The category of a failed episode (evo_aor.sim.diagnostics and the sandbox name them)."""
 
     NO_STEPS = "no_steps"
     EXCEPTIONS = "exceptions"

@@ -21,9 +21,9 @@ from fault_support import assert_hung_worker_handled, search_with_a_fault
 from llm_server import MessagesServer, Scripted
 from support import fixture_program
 
-from evo_aor.episode import EpisodeConfig
 from evo_aor.mutators.llm.evidence import TILE
 from evo_aor.sandbox.client import PACKAGE_PARENT
+from evo_aor.sim.episode import EpisodeConfig
 from evo_aor.workers.dask_cluster import close_client
 from evo_aor.workers.pool import Backend, EpisodeJob, run_job, run_jobs
 

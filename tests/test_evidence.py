@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from evo_aor.diagnostics import classify_failure
 from evo_aor.mutators.llm.evidence import PRESETS, episode_summary, seed_table
 from evo_aor.mutators.llm.systematic import initial_state_hint
-from evo_aor.outcome import EpisodeOutcome
-from evo_aor.tasks import get_task
+from evo_aor.sim.diagnostics import classify_failure
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import get_task
 
 FULL = PRESETS["full"]
 

@@ -13,18 +13,18 @@ from engine_support import llm_config
 from llm_server import MessagesServer, Scripted
 from support import ISLANDS, TESTS
 
-from evo_aor.episode import EpisodeConfig, run_episode
 from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, TabuEntry
 from evo_aor.mutators.llm.backends.replay import ReplayBackend
 from evo_aor.mutators.llm.evidence import PRESETS, TILE
 from evo_aor.mutators.llm.mutator import LLMMutator
 from evo_aor.mutators.llm.prompting import Prompts, RunFacts
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.search import run as search
-from evo_aor.tasks import get_task
-from evo_aor.tasks.facts import measure
+from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import get_task
+from evo_aor.sim.tasks.facts import measure
 
 TRUTH = ("finger contacts", "displaced", "perception error", "Green circles", "initial x, y", "Systematic")
 CATEGORIES = ("never_reached", "grasp_miss", "lift_failed", "misplaced")

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from evo_aor.episode import EpisodeConfig, StepView, run_episode
 from evo_aor.paths import seed_program_files
+from evo_aor.sim.episode import EpisodeConfig, StepView, run_episode
 from evo_aor.sim.lean_control import LeanStep, UnsupportedEnv
-from evo_aor.tasks import TASKS, Simulation, get_task
-from evo_aor.tasks.base import PROPRIOCEPTION, make_robosuite_env, seed_env
+from evo_aor.sim.tasks import TASKS, Simulation, get_task
+from evo_aor.sim.tasks.base import PROPRIOCEPTION, make_robosuite_env, seed_env
 
 TOLERANCE = 1e-9
 
@@ -340,7 +340,7 @@ def test_seed_program_episodes_are_the_same_under_both_physics(task, program):
 
 
 def test_a_controller_it_does_not_reproduce_is_refused():
-    from evo_aor._robosuite import load_composite_controller_config, robosuite
+    from evo_aor.sim._robosuite import load_composite_controller_config, robosuite
 
     config = load_composite_controller_config(robot="UR5e")
     config["body_parts"]["right"]["impedance_mode"] = "variable"
@@ -366,8 +366,8 @@ def test_unknown_physics_is_refused():
 
 
 def test_the_physics_setting_reaches_a_searchs_episodes():
-    from evo_aor.episode import episode_config_for
     from evo_aor.search import _parser, config_from_args
+    from evo_aor.sim.episode import episode_config_for
 
     default = config_from_args(_parser().parse_args(["lift", "--mutator", "tune"]))
     chosen = config_from_args(_parser().parse_args(["lift", "--mutator", "tune", "--physics", "robosuite"]))

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from support import fixture_program
 
-from evo_aor.episode import EpisodeConfig, run_episode
 from evo_aor.program import Program
 from evo_aor.sandbox.client import PolicyFailure, PolicyProcess
 from evo_aor.sandbox.validate import ValidationError, validate_source
+from evo_aor.sim.episode import EpisodeConfig, run_episode
 
 CAMERA = {"name": "c", "K": np.eye(3).tolist(), "T_cam_to_world": np.eye(4).tolist(), "width": 4, "height": 4}
 

@@ -13,6 +13,7 @@ import pytest
 from engine_support import ISLANDS_DIR
 
 from evo_aor.cli import run_cli
+from evo_aor.config import ConfigError
 from evo_aor.search import main
 
 SMALL_TOML = f"""
@@ -178,3 +179,34 @@ def test_a_search_writes_nothing_outside_its_run_directory(tmp_path):
     leftovers = [p for p in temp.rglob("*") if p.is_file()]
     assert leftovers == []
     assert not (tmp_path / "home").exists()
+
+
+def test_config_sections_group_flags_and_files_while_flat_keys_keep_working(tmp_path, capsys):
+    from dataclasses import fields
+
+    from evo_aor.config import SECTIONS, SearchConfig, load_config_file
+    from evo_aor.search import _parser, config_from_args
+
+    named = [name for names in SECTIONS.values() for name in names]
+    assert sorted(named) == sorted(f.name for f in fields(SearchConfig))  # every setting in exactly one section
+    assert not SECTIONS.keys() & set(named)  # a table's name is never a flat key's
+    config = SearchConfig(task="lift", budget=3, evidence="paper", max_cost_usd=1.5)
+    written = tmp_path / "sections.toml"
+    written.write_text(config.to_toml())
+    assert "[budgets]\nbudget = 3\nmax_cost_usd = 1.5\n" in written.read_text()
+    assert SearchConfig(**load_config_file(written)) == config
+    flat = tmp_path / "flat.toml"
+    flat.write_text('task = "lift"\nbudget = 3\nevidence = "paper"\nmax_cost_usd = 1.5\n')
+    assert SearchConfig(**load_config_file(flat)) == config
+    mixed = tmp_path / "mixed.toml"
+    mixed.write_text('budget = 3\n[prompt_evidence]\nevidence = "paper"\n')
+    from_mixed = config_from_args(_parser().parse_args(["lift", "--mutator", "tune", "--config", str(mixed)]))
+    assert from_mixed.evidence == "paper" and from_mixed.budget == 3
+    misplaced = tmp_path / "misplaced.toml"
+    misplaced.write_text("[budgets]\nworkers = 2\n")
+    with pytest.raises(ConfigError, match=r"workers belongs in \[machine\]"):
+        load_config_file(misplaced)
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["--help"])
+    help_text = capsys.readouterr().out
+    assert "budgets settings:\n  --budget BUDGET" in help_text and "machine settings:" in help_text

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from evo_aor.episode import EpisodeConfig, run_episode
 from evo_aor.program import Program
-from evo_aor.tasks import TASKS
+from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.tasks import TASKS
 
 ISLANDS = Path(__file__).resolve().parents[1] / "islands"
 SEED = 0

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from evo_aor.mutators.llm.systematic import find_region, hint_text, initial_state_features, initial_state_hint
-from evo_aor.outcome import EpisodeOutcome
+from evo_aor.sim.outcome import EpisodeOutcome
 
 
 def starts(rng: np.random.Generator, seeds: int) -> list[EpisodeOutcome]:

@@ -13,13 +13,13 @@ import pytest
 from support import PROGRAMS, fixture_program
 
 from evo_aor.cli import run_cli
-from evo_aor.episode import EpisodeConfig, run_episode, simulation_for
 from evo_aor.mutators.llm.prompting import Prompts, RunFacts
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.runs.results import load
 from evo_aor.search import main as search_main
-from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
-from evo_aor.tasks.facts import measure
+from evo_aor.sim.episode import EpisodeConfig, run_episode, simulation_for
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
+from evo_aor.sim.tasks.facts import measure
 from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
 NEW_TASKS = ("door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang")

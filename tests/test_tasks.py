@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from evo_aor.episode import simulation_for
-from evo_aor.tasks import TASKS, UnknownTaskError, get_task
+from evo_aor.sim.episode import simulation_for
+from evo_aor.sim.tasks import TASKS, UnknownTaskError, get_task
 
 PAPER_TASKS = ("lift", "pick_place_can", "stack")  # solid objects whose centres the camera faces
 VISUAL_GEOM_GROUPS = np.array([0, 1, 1, 0, 0, 0], np.uint8)  # what robosuite draws (collision geoms are group 0)

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from evo_aor import vision
-from evo_aor.camera import Camera
-from evo_aor.episode import simulation_for
 from evo_aor.sandbox.restricted import SafeImporter
-from evo_aor.tasks import get_task
+from evo_aor.sim.camera import Camera
+from evo_aor.sim.episode import simulation_for
+from evo_aor.sim.tasks import get_task
 from evo_aor.vision import (
     ROTATION_ACTION_SCALE,
     blob_points,

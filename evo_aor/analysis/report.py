@@ -118,7 +118,7 @@ def failed_episodes(run: Run, program_id: int, limit: int, workdir: Path) -> lis
 
 
 def _rerun_with_frames(run: Run, program_id: int, seed: int, workdir: Path) -> tuple[KeyFrame, ...]:
-    from evo_aor.episode import run_episode  # the simulator stack, only when an episode must run
+    from evo_aor.sim.episode import run_episode  # the simulator stack, only when an episode must run
 
     frames_dir = program_frames_dir(workdir, program_id)
     run_episode(_source(run, program_id), run.config["task"], seed, episode_config(run), frames_dir)

@@ -22,11 +22,10 @@ from evo_aor.evolution.scoring import Score, SeedResult, descriptor
 from evo_aor.paths import CHECKOUT
 from evo_aor.runs.results import Run
 from evo_aor.runs.rundir import DATABASE_FILE
-from evo_aor.vocab import COPY_KINDS  # noqa: F401
+from evo_aor.vocab import COPY_KINDS, Kind
 
-NOT_CANDIDATES = ("founder", "migration", "reseed")  # programs the engine made itself, not proposals
+NOT_CANDIDATES = (Kind.FOUNDER, *sorted(COPY_KINDS))  # programs the engine made itself, not proposals
 CONFIRMED = ("search", "selection")
-SPENT = ("candidates", "episodes", "llm_calls")
 RESULTS_ROOT = CHECKOUT / "results"
 ABLATION_MANIFEST = "ablation.toml"
 ARM_RUN_DONE = "summary.json"  # written by the ablation when an arm-repeat's run has finished

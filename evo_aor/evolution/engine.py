@@ -16,7 +16,6 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 
 from evo_aor.analysis.live import LiveView
-from evo_aor.episode import episode_config_for
 from evo_aor.errors import SandboxRefused
 from evo_aor.evolution import budget, pipeline, policy
 from evo_aor.evolution.decisions import Decisions
@@ -32,10 +31,11 @@ from evo_aor.evolution.state import STATE_KEY, RunState
 from evo_aor.evolution.summary import Progress, Summary, island_row
 from evo_aor.evolution.views import Views
 from evo_aor.mutators.base import MutationContext, Mutator, MutatorFatal, Proposal
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.runs.rundir import RunDirectory
 from evo_aor.sandbox.validate import ValidationError
+from evo_aor.sim.episode import episode_config_for
+from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.vocab import Event, FailureMode, Kind, Role, Split, Stage, Status
 from evo_aor.workers.pool import EpisodePool
 

@@ -10,7 +10,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 from evo_aor.mutators.base import MutationContext, Mutator, Proposal
-from evo_aor.outcome import EpisodeOutcome
+from evo_aor.sim.outcome import EpisodeOutcome
 
 
 @dataclass

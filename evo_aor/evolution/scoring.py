@@ -110,8 +110,3 @@ def dominant_failure(results: Iterable[SeedResult]) -> str:
 def descriptor(family: str, search_results: Iterable[SeedResult]) -> str:
     """A program's behaviour descriptor (its archive cell): strategy family x dominant failure mode."""
     return f"{family}|{dominant_failure(search_results)}"
-
-
-def failure_histogram(results: Iterable[SeedResult]) -> dict[str, int]:
-    counts = Counter(r.failure_mode or "unknown" for r in results if not r.success)
-    return dict(sorted(counts.items(), key=lambda item: (-item[1], item[0])))

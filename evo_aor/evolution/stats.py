@@ -21,7 +21,3 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     low = 0.0 if successes == 0 else max(0.0, centre - half)
     high = 1.0 if successes == n else min(1.0, centre + half)
     return low, high
-
-
-def wilson_lower(successes: int, n: int, z: float = Z_95) -> float:
-    return wilson_interval(successes, n, z)[0]

@@ -10,8 +10,8 @@ from evo_aor.evolution.islands import Island
 from evo_aor.evolution.population import Population
 from evo_aor.evolution.scoring import score_on
 from evo_aor.mutators.base import LineageEntry, ProgramView, TabuEntry
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.runs.rundir import program_file
+from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.vocab import Kind, Split
 
 LINEAGE_LIMIT = 12

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Protocol
 
 from evo_aor.evolution.scoring import Score
-from evo_aor.outcome import EpisodeOutcome
+from evo_aor.sim.outcome import EpisodeOutcome
 
 
 @dataclass(frozen=True)

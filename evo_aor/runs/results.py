@@ -10,13 +10,13 @@ from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from evo_aor.config import SearchConfig, make_config
+from evo_aor.config import SearchConfig, make_config, merged_sections
 from evo_aor.paths import existing_path
 from evo_aor.runs.rundir import DATABASE_FILE
 from evo_aor.runs.store import read_only, recorded_outcome, tables_of
 
 if TYPE_CHECKING:
-    from evo_aor.episode import EpisodeConfig
+    from evo_aor.sim.episode import EpisodeConfig
 
 ISLAND_COLUMNS = ["id", "time", "island", "generation", "members", "best", "archive", "run_best"]
 
@@ -62,7 +62,9 @@ def load(run_dir: str | Path) -> Run:
     events["detail"] = events["detail"].map(lambda d: json.loads(d) if isinstance(d, str) else {})
     islands["members"] = islands["members"].map(json.loads)
     islands["archive"] = islands["archive"].map(json.loads)
-    config = tomllib.loads((path / "config.toml").read_text()) if (path / "config.toml").is_file() else {}
+    config = (
+        merged_sections(tomllib.loads((path / "config.toml").read_text())) if (path / "config.toml").is_file() else {}
+    )
     return Run(path, programs, evaluations, events, calls, config, islands)
 
 
@@ -90,7 +92,7 @@ def program_scores(run: Run, split: str = "search") -> pd.DataFrame:
 def episode_config(run: Run, horizon: int | None = None) -> EpisodeConfig:
     """The EpisodeConfig of the run's episodes (horizon and time limits, no per-step trace), to run one
     of its programs again for a report or a video; `horizon` overrides the run's."""
-    from evo_aor.episode import episode_config_for  # the simulator stack, only when an episode will run
+    from evo_aor.sim.episode import episode_config_for  # the simulator stack, only when an episode will run
 
     known = {f.name for f in fields(SearchConfig)}
     config = make_config(**{k: v for k, v in run.config.items() if k in known})

@@ -64,14 +64,6 @@ class RunDirectory:
     db: RunDatabase
 
     @property
-    def programs_dir(self) -> Path:
-        return self.path / "programs"
-
-    @property
-    def frames_dir(self) -> Path:
-        return self.path / "frames"
-
-    @property
     def log_path(self) -> Path:
         return self.path / LOG_FILE
 

@@ -20,11 +20,11 @@ import cv2
 import numpy as np
 
 import evo_aor.vision  # noqa: F401  (imported before the jail closes)
-from evo_aor.camera import Camera
-from evo_aor.observation import Observation
 from evo_aor.sandbox import protocol
 from evo_aor.sandbox.jail import JailLimits, apply_jail, die_with_parent
 from evo_aor.sandbox.restricted import PrintSink, close_library_hatches, load_program
+from evo_aor.sim.camera import Camera
+from evo_aor.sim.observation import Observation
 
 MAX_FEATURE_CHARS = 8_000
 MAX_TRACEBACK_CHARS = 4_000

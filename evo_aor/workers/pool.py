@@ -26,12 +26,12 @@ from concurrent.futures import Executor, Future, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from evo_aor.episode import EpisodeConfig, run_episode
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.runs.rundir import save_key_frames
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, probe_layers
 from evo_aor.sandbox.layers import LAYERS
 from evo_aor.secrets import is_secret_name, scrubbed_environ
+from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.outcome import EpisodeOutcome
 
 BACKENDS = ("loky", "dask", "inline")
 HEARTBEAT_EVERY = 10  # steps

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from evo_aor.episode import EpisodeConfig, run_episode
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.sandbox.client import PolicyLimits
 from evo_aor.sandbox.validate import ValidationError
+from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.outcome import EpisodeOutcome
 
 HERE = Path(__file__).resolve().parent
 PROGRAMS = HERE / "programs"

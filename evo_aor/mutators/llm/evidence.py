@@ -26,8 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from evo_aor.camera import Camera
-from evo_aor.outcome import EpisodeOutcome
+from evo_aor.sim.camera import Camera
+from evo_aor.sim.outcome import EpisodeOutcome
 
 TILE = 224
 MAX_SHEET_FRAMES = 5

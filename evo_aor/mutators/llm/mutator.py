@@ -18,7 +18,6 @@ import threading
 import time
 from pathlib import Path
 
-from evo_aor.episode import episode_config_for
 from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, Proposal, ProposalBudget
 from evo_aor.mutators.llm import evidence
@@ -28,13 +27,14 @@ from evo_aor.mutators.llm.prompting import Prompts, RunFacts
 from evo_aor.mutators.llm.schema import SubmissionError, parse_submission
 from evo_aor.mutators.llm.systematic import initial_state_hint
 from evo_aor.mutators.llm.types import ImagePart, LLMBackend, LLMReply, LLMRequest, TextPart
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.runs.rundir import DATABASE_FILE, RunDirectory
 from evo_aor.runs.store import recorded_replies as read_recorded_replies
 from evo_aor.sandbox.validate import ValidationError
-from evo_aor.tasks import get_task
-from evo_aor.tasks.facts import measure
+from evo_aor.sim.episode import episode_config_for
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import get_task
+from evo_aor.sim.tasks.facts import measure
 from evo_aor.vocab import Kind
 
 MAX_IMAGES = 8

@@ -11,7 +11,7 @@ from evo_aor import program as program_module
 from evo_aor import vision
 from evo_aor.errors import PromptError
 from evo_aor.paths import data_dir
-from evo_aor.tasks import Task
+from evo_aor.sim.tasks import Task
 
 TEMPLATES = ("system", "reflect", "crossover", "explore", "repair")
 
@@ -58,7 +58,7 @@ class Prompts:
 @dataclass(frozen=True)
 class RunFacts:
     """What the system prompt says of the run rather than the task: its episode settings, the facts
-    measured from the robot's models (evo_aor.tasks.facts), and how an answer is given."""
+    measured from the robot's models (evo_aor.sim.tasks.facts), and how an answer is given."""
 
     horizon: int
     success_hold_steps: int

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evo_aor.outcome import EpisodeOutcome
+from evo_aor.sim.outcome import EpisodeOutcome
 
 ALPHA = 0.05
 PERMUTATIONS = 999

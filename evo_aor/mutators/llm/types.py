@@ -9,7 +9,10 @@ from typing import Any, Protocol
 
 import cv2
 
-KINDS = ("reflect", "crossover", "explore", "repair")
+from evo_aor.vocab import CallKind
+
+CALL_KINDS = tuple(kind.value for kind in CallKind)
+
 CHARS_PER_TOKEN = 3.0  # English prose runs near 4 characters a token and code near 3: an overestimate
 TOOL_SCHEMA_TOKENS = 1_500  # the submit_program tool definition and the API's tool-use preamble
 MAX_IMAGE_TOKENS = 1_600  # the API scales larger images down to about this
@@ -50,8 +53,8 @@ class LLMRequest:
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"unknown request kind {self.kind!r}; expected one of {', '.join(KINDS)}")
+        if self.kind not in CALL_KINDS:
+            raise ValueError(f"unknown request kind {self.kind!r}; expected one of {', '.join(CALL_KINDS)}")
         for part in (*self.system, *self.content):
             if not isinstance(part, TextPart | ImagePart):
                 raise TypeError(f"request parts must be TextPart or ImagePart, not {type(part).__name__}")

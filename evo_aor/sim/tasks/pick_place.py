@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from evo_aor.rendering import FreeView
-from evo_aor.tasks.base import SIDE_CAMERA, Task
+from evo_aor.sim.rendering import FreeView
+from evo_aor.sim.tasks.base import SIDE_CAMERA, Task
 
 HOVER_STAGE = 0.7  # robosuite's top stage before an object counts as in its bin
 ROBOSUITE_NAMES = {"milk": "Milk", "bread": "Bread", "cereal": "Cereal", "can": "Can"}

@@ -20,11 +20,11 @@ from typing import ClassVar
 
 import numpy as np
 
-from evo_aor._robosuite import load_composite_controller_config, robosuite
-from evo_aor.camera import Camera
 from evo_aor.config import PHYSICS
-from evo_aor.rendering import FrameRenderer, FreeView
+from evo_aor.sim._robosuite import load_composite_controller_config, robosuite
+from evo_aor.sim.camera import Camera
 from evo_aor.sim.lean_control import LeanStep
+from evo_aor.sim.rendering import FrameRenderer, FreeView
 
 AGENT_CAMERA = "agentview"
 SIDE_CAMERA = "side"  # diagnostic free view aimed where the task's action is; controllers never see it

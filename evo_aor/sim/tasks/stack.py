@@ -6,7 +6,7 @@ Horizon 1000: robosuite's default for the env.
 
 from __future__ import annotations
 
-from evo_aor.tasks.base import Task
+from evo_aor.sim.tasks.base import Task
 
 
 class Stack(Task):

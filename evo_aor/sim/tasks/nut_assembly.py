@@ -16,8 +16,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from evo_aor.rendering import FreeView
-from evo_aor.tasks.base import SIDE_CAMERA, Task
+from evo_aor.sim.rendering import FreeView
+from evo_aor.sim.tasks.base import SIDE_CAMERA, Task
 
 HOVER_STAGE = 0.7  # robosuite's top stage before success
 

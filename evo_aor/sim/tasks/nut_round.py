@@ -1,12 +1,12 @@
 """NutAssemblyRound: fit the round nut over the round peg and let go.
 
 Horizon 500: robosuite's v1.0 benchmark (robosuite-benchmark runs NutAssemblyRound at 500 steps, 20 Hz).
-Success, staged progress and randomness: see `evo_aor.tasks.nut_assembly`.
+Success, staged progress and randomness: see `evo_aor.sim.tasks.nut_assembly`.
 """
 
 from __future__ import annotations
 
-from evo_aor.tasks.nut_assembly import NutAssembly
+from evo_aor.sim.tasks.nut_assembly import NutAssembly
 
 
 class NutRound(NutAssembly):

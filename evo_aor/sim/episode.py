@@ -20,12 +20,12 @@ import cv2
 import numpy as np
 
 from evo_aor.config import SearchConfig
-from evo_aor.diagnostics import classify_failure, detect_oscillation
-from evo_aor.outcome import EpisodeOutcome
 from evo_aor.program import Program
 from evo_aor.runs.rundir import key_frame_file_name, save_key_frames, seed_frames_dir
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, PolicyProcess
-from evo_aor.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
+from evo_aor.sim.diagnostics import classify_failure, detect_oscillation
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
 from evo_aor.vision import gripper_yaw
 
 DONE_PHASE = "done"

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from evo_aor.tasks.base import AGENT_CAMERA, Task, _generator_holders
+from evo_aor.sim.tasks.base import AGENT_CAMERA, Task, _generator_holders
 
 OPEN, CLOSE = -1.0, 1.0
 GRIPPER_STEPS = 20  # control steps to open or close fully (closing takes about 10)

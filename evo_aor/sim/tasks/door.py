@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from evo_aor.rendering import FreeView
-from evo_aor.tasks.base import SIDE_CAMERA, Task
+from evo_aor.sim.rendering import FreeView
+from evo_aor.sim.tasks.base import SIDE_CAMERA, Task
 
 SUCCESS_HINGE_RAD = 0.3
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from evo_aor.camera import Camera
+from evo_aor.sim.camera import Camera
 
 
 @dataclass(frozen=True)

@@ -66,11 +66,6 @@ class EpisodeOutcome:
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
 
-    @property
-    def tie_break(self) -> tuple[float, float]:
-        """Secondary ordering after success: more progress, then fewer steps."""
-        return (self.best_staged_reward, -self.steps)
-
 
 def _json_default(value):
     if hasattr(value, "tolist"):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from evo_aor.outcome import EpisodeOutcome
-from evo_aor.tasks import Task
+from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import Task
 
 REACH_TOLERANCE_M = 0.05
 PUSH_TOLERANCE_M = 0.01

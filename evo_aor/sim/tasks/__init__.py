@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 from evo_aor.errors import UnknownTaskError
-from evo_aor.tasks.base import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task
-from evo_aor.tasks.door import Door
-from evo_aor.tasks.lift import Lift
-from evo_aor.tasks.nut_round import NutRound
-from evo_aor.tasks.nut_square import NutSquare
-from evo_aor.tasks.pick_place import PickPlace
-from evo_aor.tasks.pick_place_can import PickPlaceCan
-from evo_aor.tasks.stack import Stack
-from evo_aor.tasks.tool_hang import ToolHang
-from evo_aor.tasks.wipe import Wipe
+from evo_aor.sim.tasks.base import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task
+from evo_aor.sim.tasks.door import Door
+from evo_aor.sim.tasks.lift import Lift
+from evo_aor.sim.tasks.nut_round import NutRound
+from evo_aor.sim.tasks.nut_square import NutSquare
+from evo_aor.sim.tasks.pick_place import PickPlace
+from evo_aor.sim.tasks.pick_place_can import PickPlaceCan
+from evo_aor.sim.tasks.stack import Stack
+from evo_aor.sim.tasks.tool_hang import ToolHang
+from evo_aor.sim.tasks.wipe import Wipe
 
 # The paper's three tasks, then the rest of robosuite's single-arm manipulation suite.
 TASKS: dict[str, type[Task]] = {

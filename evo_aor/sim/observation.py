@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from evo_aor.camera import Camera
+from evo_aor.sim.camera import Camera
 
 Frame = tuple[np.ndarray, np.ndarray]
 

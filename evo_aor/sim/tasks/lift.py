@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evo_aor.tasks.base import Task
+from evo_aor.sim.tasks.base import Task
 
 
 class Lift(Task):

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from evo_aor.rendering import FreeView
-from evo_aor.tasks.base import SIDE_CAMERA, Task
+from evo_aor.sim.rendering import FreeView
+from evo_aor.sim.tasks.base import SIDE_CAMERA, Task
 
 
 class ToolHang(Task):

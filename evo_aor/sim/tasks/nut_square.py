@@ -1,12 +1,12 @@
 """NutAssemblySquare (robomimic's Square): fit the square nut over the square peg and let go.
 
 Horizon 400: robomimic's rollout horizon for Square (proficient-human data).
-Success, staged progress and randomness: see `evo_aor.tasks.nut_assembly`.
+Success, staged progress and randomness: see `evo_aor.sim.tasks.nut_assembly`.
 """
 
 from __future__ import annotations
 
-from evo_aor.tasks.nut_assembly import NutAssembly
+from evo_aor.sim.tasks.nut_assembly import NutAssembly
 
 
 class NutSquare(NutAssembly):

@@ -11,9 +11,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from evo_aor.rendering import FreeView
-from evo_aor.tasks.base import Task
-from evo_aor.tasks.pick_place import BINS_VIEW
+from evo_aor.sim.rendering import FreeView
+from evo_aor.sim.tasks.base import Task
+from evo_aor.sim.tasks.pick_place import BINS_VIEW
 
 
 class PickPlaceCan(Task):
