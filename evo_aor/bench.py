@@ -381,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.rounds < 1:
         raise UsageError(f"--rounds must be at least 1, got {args.rounds}")
+    render_threads = _render_threads_setting(args.render_threads)
     seeds = parse_seeds(args.seeds)
     source = Program.from_file(args.program).source
     print(f"program {args.program}, seeds {args.seeds}, {args.workers} workers (all busy); {_load()}", flush=True)
@@ -390,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
     for line in report_steps(times):
         print(line, flush=True)
     print(f"after the control-step timing: {_load()}", flush=True)
-    threads = _choose_render_threads(args, source, seeds)
+    threads = _choose_render_threads(args, source, seeds) if render_threads == "auto" else render_threads
 
     def run(name: str, function, program: str, warm: bool = True, render_threads: int | None = threads):
         result = measure(name, function, program, seeds, args.horizon, args.workers, render_threads, warm)
@@ -413,15 +414,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _render_threads_setting(value: str) -> int | str | None:
+    """--render-threads as "auto", None (Mesa's default) or a thread count; checked before anything runs."""
+    if value in ("auto", "default"):
+        return None if value == "default" else value
+    try:
+        return int(value)
+    except ValueError:
+        raise UsageError(f"--render-threads must be auto, default or a number, got {value}") from None
+
+
 def _choose_render_threads(args, source: str, seeds: list[int]) -> int | None:
     """LP_NUM_THREADS per worker, picked by measuring the every-step variant on a few seeds."""
-    if args.render_threads == "default":
-        return None
-    if args.render_threads != "auto":
-        try:
-            return int(args.render_threads)
-        except ValueError:
-            raise UsageError(f"--render-threads must be auto, default or a number, got {args.render_threads}") from None
     probe = seeds[: max(2, args.workers)]
     timings = {}
     for threads in (1, 2, None):

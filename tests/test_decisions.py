@@ -221,6 +221,8 @@ def test_budget_shares_with_proposals_in_flight_never_add_up_past_the_limits():
     both = budget.Spent(2, 10, 3, 0.4, held=(first, second))
     assert budget.share(config, both, 3, 2).llm_calls == 0
     assert budget.exhausted(config, both, 3, 2) is None  # wait: those in flight may give some back
+    assert budget.empty_share(config, both, 3, 2)  # ... and start nothing meanwhile
+    assert not budget.empty_share(config, held, 3, 2)
     done = budget.Spent(2, 10, 7, 0.4)
     assert budget.exhausted(config, done, 3, 2) == "max-llm-calls 7 reached"
     assert budget.exhausted(config, budget.Spent(49, 0, 0, 0.0, held=(ProposalBudget(),)), 3, 2).startswith(

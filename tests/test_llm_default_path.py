@@ -167,6 +167,7 @@ def test_default_command_with_two_workers_makes_and_evaluates_every_child(api, t
     print(f"utilisation with 3 s API latency, two workers: {busy[-1]}%")
 
 
+@pytest.mark.slow
 def test_default_command_with_one_worker(api, tmp_path):
     out = tmp_path / "run"
     done, environs = search_command(
@@ -230,9 +231,10 @@ def test_calls_never_overshoot_their_limit_with_proposals_in_flight(api, tmp_pat
         base_url=api.url, cwd=tmp_path,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    assert len(load(out).calls) == 5 and "max-llm-calls 5 reached" in done.stderr
+    assert len(load(out).calls) == 5 and "max-llm-calls 5 reached" in done.stderr, done.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_cost_never_overshoots_its_limit_with_proposals_in_flight(tmp_path):
     """Each call costs about $0.12 and may cost up to about $0.17 (16k tokens of output): with $0.50
     two proposals in flight each reserve a worst case and spend about $0.24 together; a third would
@@ -255,6 +257,7 @@ def test_cost_never_overshoots_its_limit_with_proposals_in_flight(tmp_path):
     assert "max-cost-usd 0.5 reached" in done.stderr
 
 
+@pytest.mark.slow
 def test_a_replay_that_no_longer_fits_stops_with_one_line(api, tmp_path):
     api.latency_s = 0.0
     source = tmp_path / "source"

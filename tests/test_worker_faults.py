@@ -34,6 +34,7 @@ def test_a_worker_that_dies_is_replaced_and_its_episodes_run_again(tmp_path):
 DASK_LOCAL = Backend("dask", workers=2, scheduler="local")
 
 
+@pytest.mark.slow
 def test_on_a_dask_local_cluster_a_hung_worker_is_killed_and_replaced(tmp_path):
     """Heartbeats travel as Dask events: the engine never looks at a worker's disk."""
     from evo_aor.workers.dask_cluster import dask_episodes

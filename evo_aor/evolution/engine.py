@@ -176,10 +176,13 @@ class Engine:
             return False
         if any(c.role == Role.FOUNDER for c in self.state.candidates.values()) or self.state.pending_copies:
             return False  # islands are not founded until their founders are scored
-        reason = budget.exhausted(self.config, self._spent(), self.mutator.calls_per_proposal, self.slots)
+        spent, calls_per_proposal = self._spent(), self.mutator.calls_per_proposal
+        reason = budget.exhausted(self.config, spent, calls_per_proposal, self.slots)
         if reason:
             self._stop(reason)
             return False
+        if budget.empty_share(self.config, spent, calls_per_proposal, self.slots):
+            return False  # those in flight hold the rest: wait for what they give back
         proposing = len(self.proposals.in_flight())
         in_flight = proposing + len(self.state.children_in_flight())
         if self.sequential or not self.mutator.overlap:
