@@ -43,10 +43,11 @@ def exhausted(config: SearchConfig, spent: Spent, calls_per_proposal: int, slots
         return f"budget of {config.budget} candidates reached"
     if config.max_episodes is not None and spent.episodes >= config.max_episodes:
         return f"max-episodes {config.max_episodes} reached"
-    if empty_share(config, spent, calls_per_proposal, slots):
+    next_share = share(config, spent, calls_per_proposal, slots)
+    if _empty(next_share):
         if spent.held:
             return None  # wait: they may leave some of their share unused
-        if share(config, spent, calls_per_proposal, slots).llm_calls == 0:
+        if next_share.llm_calls == 0:
             return f"max-llm-calls {config.max_llm_calls} reached"
         return f"max-cost-usd {config.max_cost_usd:g} reached"
     return None
@@ -55,5 +56,8 @@ def exhausted(config: SearchConfig, spent: Spent, calls_per_proposal: int, slots
 def empty_share(config: SearchConfig, spent: Spent, calls_per_proposal: int, slots: int) -> bool:
     """Whether the next proposal would get nothing to spend: none may start now (a proposal that
     started anyway would be dropped for want of budget, which would end the run early)."""
-    next_share = share(config, spent, calls_per_proposal, slots)
-    return next_share.llm_calls == 0 or (next_share.cost_usd is not None and next_share.cost_usd <= 0)
+    return _empty(share(config, spent, calls_per_proposal, slots))
+
+
+def _empty(budget: ProposalBudget) -> bool:
+    return budget.llm_calls == 0 or (budget.cost_usd is not None and budget.cost_usd <= 0)

@@ -238,10 +238,11 @@ class _Arm:
         self.desired_pos = c.origin_pos + np.dot(c.origin_ori, c.goal_pos)
         self.desired_ori = np.dot(c.origin_ori, c.goal_ori)
 
-    def run(self, count: int) -> None:
-        """`count` whole substeps (mj_step1, torques, mj_step2) in one compiled call."""
-        _osc_substeps(
-            count, self._model_address, self._data_address, self.site, self._jacp, self._jacr, self._full_mass,
+    def _kernel_arguments(self) -> tuple:
+        """What both compiled kernels take after their first argument: MuJoCo's model and data, the
+        arm's preallocated arrays, its goals (rebound every step, so gathered per call) and gains."""
+        return (
+            self._model_address, self._data_address, self.site, self._jacp, self._jacr, self._full_mass,
             self._qM, self._site_xpos, self._site_xmat, self._qpos, self._qvel, self.dofs, self.qpos_index,
             self._centre_jacp, self._centre_jacr, self._qfrc_bias, self.ref_pos, self.ref_ori, self.ref_vel_pos,
             self.ref_vel_ori, self.J_full, self.J_pos, self.J_ori, self.joint_pos, self.joint_vel, self.mass,
@@ -249,18 +250,15 @@ class _Arm:
             self.actuators, self._ctrl,
         )  # fmt: skip
 
+    def run(self, count: int) -> None:
+        """`count` whole substeps (mj_step1, torques, mj_step2) in one compiled call."""
+        _osc_substeps(count, *self._kernel_arguments())
+
     def apply(self, gather: bool) -> None:
         """robosuite's OSC torques (uncoupled position and orientation, nullspace posture) into data.ctrl;
         `gather`: first take the arm's state from MuJoCo as robosuite's controller update does (else the
         state in place is used)."""
-        _osc_torques(
-            gather, self._model_address, self._data_address, self.site, self._jacp, self._jacr, self._full_mass,
-            self._qM, self._site_xpos, self._site_xmat, self._qpos, self._qvel, self.dofs, self.qpos_index,
-            self._centre_jacp, self._centre_jacr, self._qfrc_bias, self.ref_pos, self.ref_ori, self.ref_vel_pos,
-            self.ref_vel_ori, self.J_full, self.J_pos, self.J_ori, self.joint_pos, self.joint_vel, self.mass,
-            self.desired_pos, self.desired_ori, self.kp, self.kd, self.initial_joint, self.ctrl_low, self.ctrl_high,
-            self.actuators, self._ctrl,
-        )  # fmt: skip
+        _osc_torques(gather, *self._kernel_arguments())
 
 
 class _Gripper:
