@@ -10,7 +10,6 @@ exactly where a kill left off. Where each decision lives: `pipeline` (stages), `
 
 from __future__ import annotations
 
-import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
@@ -25,10 +24,11 @@ from evo_aor.evolution.pipeline import Candidate
 from evo_aor.evolution.population import Population
 from evo_aor.evolution.proposals import Proposals
 from evo_aor.evolution.records import ProgramRecords
+from evo_aor.evolution.reporting import RunReporter
 from evo_aor.evolution.scoring import SeedResult
 from evo_aor.evolution.splits import SeedSplits
 from evo_aor.evolution.state import STATE_KEY, RunState
-from evo_aor.evolution.summary import Progress, Summary, island_row
+from evo_aor.evolution.summary import Summary
 from evo_aor.evolution.views import Views
 from evo_aor.mutators.base import MutationContext, Mutator, MutatorFatal, Proposal
 from evo_aor.program import Program
@@ -65,7 +65,9 @@ class Engine:
         )
         self.state = RunState([])
         self.decisions = Decisions(config, self.state, self.population, self.records, mutator)
-        self.started = time.monotonic()
+        self.reporter = RunReporter(
+            config, run, self.state, self.population, self.episodes, bool(mutator.calls_per_proposal)
+        )
         self.stop_reason: str | None = None
         self.failed: str | None = None
         self.recent_failures: list[str | None] = []  # the latest proposals' failure categories
@@ -74,7 +76,9 @@ class Engine:
 
     def run(self) -> Summary:
         self._restore() if self.db.get_state(STATE_KEY) is not None else self._found_islands()
-        self.view.start(self.config, self.mutator.name, self.run_dir.path, self.db.last_event_id(), self.progress())
+        self.view.start(
+            self.config, self.mutator.name, self.run_dir.path, self.db.last_event_id(), self.reporter.progress()
+        )
         try:
             self._loop()
         except KeyboardInterrupt:
@@ -88,7 +92,7 @@ class Engine:
             self._fail(
                 "no child was made: " + (dropped[-1] if dropped else f"the run stopped first ({self.stop_reason})")
             )
-        summary = self.summary()
+        summary = self.reporter.summary(self.stop_reason, self.failed)
         self.view.finish(summary, self.db.events_after(self.view.last_event))
         return summary
 
@@ -115,7 +119,7 @@ class Engine:
                 else:
                     self._on_proposal(future)
             self.episodes.watchdog()
-            self.view.tick(self.progress(), self.db.events_after(self.view.last_event))
+            self.view.tick(self.reporter.progress(), self.db.events_after(self.view.last_event))
 
     # -- founding, restoring, the snapshot ------------------------------------------------------
 
@@ -154,7 +158,7 @@ class Engine:
             self.population.record(
                 e.program_id, e.split, e.seed, SeedResult(e.success, e.steps, e.best_staged_reward, e.failure_mode)
             )
-        self.state = self.decisions.state = RunState.from_dict(self.db.get_state(STATE_KEY))
+        self.state = self.decisions.state = self.reporter.state = RunState.from_dict(self.db.get_state(STATE_KEY))
         for candidate in self.state.candidates.values():
             pipeline.fill_queue(candidate, self.population, self.config.cascade_seeds)
         self.db.add_event(Event.RESUME, f"resumed with {len(self.state.candidates)} candidate(s) in flight")
@@ -192,7 +196,11 @@ class Engine:
     def _spent(self) -> budget.Spent:
         held = tuple(c.budget for c in self.proposals.in_flight())
         return budget.Spent(
-            self.state.counters["proposals"], self.episodes_used(), self.db.count("calls"), self.db.total_cost(), held
+            self.state.counters["proposals"],
+            self.reporter.episodes_used(),
+            self.db.count("calls"),
+            self.db.total_cost(),
+            held,
         )
 
     def _next_island(self) -> Island:
@@ -338,7 +346,11 @@ class Engine:
                 candidate.running.add(seed)
 
     def _episode_budget_left(self) -> float:
-        return float("inf") if self.config.max_episodes is None else self.config.max_episodes - self.episodes_used()
+        return (
+            float("inf")
+            if self.config.max_episodes is None
+            else self.config.max_episodes - self.reporter.episodes_used()
+        )
 
     def _on_episode(self, future: Future) -> None:
         collected = self.episodes.collect(future)
@@ -376,62 +388,3 @@ class Engine:
 
     def _source(self, program_id: int) -> str:
         return self.run_dir.program_path(program_id).read_text()
-
-    # -- what it reports ----------------------------------------------------------------------
-
-    def episodes_used(self) -> int:
-        """Search, selection and evidence episodes, running ones included (what max-episodes counts)."""
-        counted = self.db.count("evaluations", "split != 'held_out'")
-        return counted + self.episodes.counted() + self.state.counters["extra_episodes"]
-
-    def utilisation(self) -> float | None:
-        """Share of the workers' time spent in episodes since this session started; None if none ran."""
-        if not self.episodes.busy_s:
-            return None
-        return self.episodes.busy_s / max((time.monotonic() - self.started) * self.config.workers, 1e-9)
-
-    def progress(self) -> Progress:
-        held_out = None
-        if self.state.finals_started:
-            done = self.db.count("evaluations", "split = 'held_out'")
-            left = sum(
-                len(c.queued) + len(c.running) for c in self.state.candidates.values() if c.split == Split.HELD_OUT
-            )
-            held_out = (done, done + left)
-        return Progress(
-            candidates=self.state.counters["proposals"],
-            budget=self.config.budget,
-            episodes=self.episodes_used(),
-            elapsed_s=time.monotonic() - self.started,
-            utilisation=self.utilisation(),
-            saved_by_cascade=self.state.counters["saved_by_cascade"],
-            islands=[island_row(i, self.population) for i in self.state.islands],
-            children=self.population.children(),
-            llm=self.db.call_totals() if self.mutator.calls_per_proposal else None,
-            held_out=held_out,
-        )
-
-    def summary(self) -> Summary:
-        population = self.population
-        held_out = {
-            p: population.score(p, Split.HELD_OUT) for p in population.meta if population.results(p, Split.HELD_OUT)
-        }
-        best = population.best_of(i.best for i in self.state.islands if i.best is not None)
-        llm = self.db.call_totals() | {"by_kind": self.db.prompt_sizes()} if self.mutator.calls_per_proposal else {}
-        return Summary(
-            run_dir=self.run_dir.path,
-            stop_reason=self.stop_reason or "done",
-            best_program=best,
-            best_path=self.run_dir.program_path(best) if best is not None else None,
-            held_out=held_out,
-            islands=[island_row(i, population) for i in self.state.islands],
-            candidates=self.state.counters["proposals"],
-            episodes=self.episodes_used(),
-            saved_by_cascade=self.state.counters["saved_by_cascade"],
-            utilisation=self.utilisation(),
-            founder_best=population.best_founder(),
-            children=population.children(),
-            failed=self.failed,
-            llm=llm,
-            weaker_sandbox=dict(self.episodes.weaker_sandbox),
-        )
