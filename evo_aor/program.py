@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
+from evo_aor import syntax
 from evo_aor.sandbox.validate import ValidationError, validate_source
 
 ParamSpec = tuple[float, float, float]
@@ -152,7 +153,7 @@ class Program:
 
 def normalised_code(tree: ast.Module) -> str:
     """A canonical text of a program's behaviour-relevant code, for duplicate detection."""
-    tree = ast.parse(ast.unparse(tree))  # a private copy
+    tree = syntax.parse(ast.unparse(tree))  # a private copy
     tree.body = [node for node in tree.body if not _is_strategy_assignment(node)]
     for node in ast.walk(tree):
         body = getattr(node, "body", None)

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
-import pytest
-from support import fixture_program
+import gc
+import sys
+import threading
+import time
 
+import pytest
+from support import ISLANDS, fixture_program
+
+from evo_aor import syntax
 from evo_aor.evolution.stats import wilson_interval
 from evo_aor.program import Program
 from evo_aor.sandbox.validate import ValidationError
@@ -64,3 +70,55 @@ def test_wilson_interval_matches_known_values():
     assert wilson_interval(0, 0) == (0.0, 1.0)
     # A lucky 3/3 must not outrank a measured 14/16 on the lower bound.
     assert wilson_interval(3, 3)[0] < wilson_interval(14, 16)[0]
+
+
+class _Finaliser:
+    """Cyclic garbage whose finaliser leaves more of itself and lets another thread run: every
+    collection inside the AST constructor then switches threads mid-tree, as the engine's own
+    garbage (futures, sockets) can."""
+
+    renew = True
+
+    def __init__(self):
+        self.cycle = self
+
+    def __del__(self):
+        if _Finaliser.renew:
+            _Finaliser()
+        time.sleep(0)
+
+
+def test_programs_are_parsed_safely_from_several_threads_at_once():
+    # CPython 3.11's AST constructor keeps one recursion counter per interpreter (cpython#106905):
+    # unguarded, this fails with "SystemError: AST constructor recursion depth mismatch".
+    program = (ISLANDS / "lift" / "grasp.py").read_text()
+    large = "\n".join(f"def f{i}(x):\n    return [a + b * (c - d) for a, b, c, d in x if a > {i}]" for i in range(200))
+    errors: list[BaseException] = []
+    hashes: set[str] = set()
+
+    def parse_many():
+        for _ in range(20):
+            try:
+                syntax.parse(large)
+                hashes.add(Program(program).code_hash)
+            except BaseException as error:  # any failure of a thread is the finding
+                errors.append(error)
+
+    threshold, interval = gc.get_threshold(), sys.getswitchinterval()
+    gc.set_threshold(10)
+    sys.setswitchinterval(1e-6)
+    _Finaliser.renew = True
+    _Finaliser()
+    try:
+        threads = [threading.Thread(target=parse_many) for _ in range(3)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        _Finaliser.renew = False
+        gc.set_threshold(*threshold)
+        sys.setswitchinterval(interval)
+        gc.collect()
+    assert not errors, errors[:3]
+    assert hashes == {Program(program).code_hash}

@@ -10,10 +10,10 @@ exactly where a kill left off. Where each decision lives: `pipeline` (stages), `
 
 from __future__ import annotations
 
-import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 
+from evo_aor import syntax
 from evo_aor.analysis.live import LiveView
 from evo_aor.errors import SandboxRefused
 from evo_aor.evolution import budget, pipeline, policy
@@ -297,7 +297,7 @@ class Engine:
             f"{context.kind} proposal raised {line}",
             context.island,
             context.parent.id,
-            traceback="".join(traceback.format_exception(error)),
+            traceback=syntax.format_exception(error),
         )
         if isinstance(error, MutatorFatal):
             self._fail(" ".join(str(error).split()))

@@ -12,6 +12,8 @@ import ast
 import string
 from dataclasses import dataclass
 
+from evo_aor import syntax
+
 ALLOWED_MODULES = frozenset(
     {"numpy", "math", "cv2", "collections", "dataclasses", "typing", "functools", "itertools", "evo_aor.vision"}
 )
@@ -163,7 +165,7 @@ def validate_source(source: str) -> ValidatedSource:
     if len(source.encode("utf-8", "replace")) > MAX_SOURCE_BYTES:
         raise ValidationError(f"program is {len(source)} characters; the limit is {MAX_SOURCE_BYTES}")
     try:
-        tree = ast.parse(source, filename="<policy>")
+        tree = syntax.parse(source, filename="<policy>")
     except SyntaxError as error:
         raise ValidationError(f"line {error.lineno}: syntax error: {error.msg}") from None
     except ValueError as error:  # e.g. null bytes
