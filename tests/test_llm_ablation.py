@@ -11,6 +11,7 @@ import time
 
 from engine_support import blind_islands
 
+from evo_aor import analysis
 from evo_aor.ablate import main as ablate
 from evo_aor.cli import run_cli
 from evo_aor.evolution.splits import SeedSplits
@@ -51,7 +52,7 @@ def answer_every_request(root, stop: threading.Event, seen: list[int]) -> None:
 def test_three_arms_at_once_through_the_inbox_then_exported(tmp_path):
     out = tmp_path / "ablation"
     argv = ["lift", "--arms", "single,islands,independent", "--repeats", "1", "--mutator", "llm", "--llm", "inbox"]
-    argv += ["--budget", "3", "--max-llm-calls", "3", "--evidence", "paper", "--islands", "2", "--search-seeds", "2"]
+    argv += ["--budget", "6", "--max-llm-calls", "3", "--evidence", "paper", "--islands", "2", "--search-seeds", "2"]
     argv += ["--cascade-seeds", "1", "--selection-seeds", "1", "--held-out-seeds", "3", "--horizon", "90"]
     argv += ["--islands-dir", blind_islands(tmp_path), "--answered-by", "a scripted stand-in", "--out", str(out)]
     stop, seen = threading.Event(), []
@@ -92,6 +93,8 @@ def test_three_arms_at_once_through_the_inbox_then_exported(tmp_path):
     table = (exported / "table.txt").read_text()
     assert "independent" in table and "calls to 95% sel." in table
     assert (exported / "curves.png").stat().st_size > 1000
+    # The LLM calls, not the candidate budget of 6, ended every run: the curves stop at 3 candidates.
+    assert analysis.ablation_curves(analysis.load_ablation(out))["candidates"].max() == 3
 
 
 def _config(run_dir):

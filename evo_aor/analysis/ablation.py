@@ -17,6 +17,7 @@ from evo_aor.analysis.tables import (
     ARM_RUN_DIR,
     ARM_RUN_DONE,
     best_program,
+    candidate_times,
     founder_of,
     held_out,
     run_best_history,
@@ -220,12 +221,16 @@ def ablation_table(ablation: Ablation) -> pd.DataFrame:
 
 def ablation_curves(ablation: Ablation) -> pd.DataFrame:
     """Per arm and number of candidates: the mean best confirmed success over repeats and its 95%
-    interval (Student-t over repeats; the Wilson interval when there is one repeat)."""
-    budget = int(ablation.manifest.get("search", {}).get("budget", 0))
+    interval (Student-t over repeats; the Wilson interval when there is one repeat). The candidates
+    run to the most any finished run proposed: a run stopped by its LLM calls or episodes proposes
+    fewer than its candidate budget."""
+    finished = {arm: _finished_runs(ablation, arm) for arm in ablation.arms}
+    proposed = [len(candidate_times(run)) for runs in finished.values() for run in runs]
+    horizon = max(proposed, default=0)
     rows = []
-    for arm in ablation.arms:
-        curves = [best_curve(run, range(budget + 1)) for run in _finished_runs(ablation, arm)]
-        for c in range(budget + 1):
+    for arm, runs in finished.items():
+        curves = [best_curve(run, range(horizon + 1)) for run in runs]
+        for c in range(horizon + 1):
             values = [curve["rate"].iloc[c] for curve in curves]
             mean, low, high = mean_interval(values)
             if len(curves) == 1:
