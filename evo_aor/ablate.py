@@ -143,13 +143,13 @@ def export(ablation_dir: Path, out: Path) -> list[Path]:
     """The small summaries a results folder keeps of an ablation: the table, the manifest, the
     curves, and per arm-repeat `<arm>-r<k>.json` (task, held-out success, LLM calls, ...) beside its
     best program `<arm>-r<k>.py`."""
-    from evo_aor.analysis import plots
+    from evo_aor.analysis import ablation_plots
 
     ablation = analysis.load_ablation(ablation_dir)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(ablation.path / analysis.ABLATION_MANIFEST, out / analysis.ABLATION_MANIFEST)
     (out / "table.txt").write_text(format_table(analysis.ablation_table(ablation), ablation.target) + "\n")
-    plots.ablation_curves(ablation).savefig(out / "curves.png", dpi=110, bbox_inches="tight")
+    ablation_plots.ablation_curves(ablation).savefig(out / "curves.png", dpi=110, bbox_inches="tight")
     written = [out / analysis.ABLATION_MANIFEST, out / "table.txt", out / "curves.png"]
     for row in analysis.ablation_runs(ablation).itertuples():
         arm_run = next(r for r in ablation.arms[row.arm] if r.repeat == row.repeat)

@@ -27,7 +27,7 @@ from evo_aor.program import Program
 from evo_aor.sandbox.client import PolicyLimits
 from evo_aor.sandbox.layers import FLAG, LAYERS, check_reports, parse_layers, weaker_text
 from evo_aor.seeds import parse_seeds
-from evo_aor.sim.episode import EpisodeConfig
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import TASKS, get_task
 from evo_aor.workers.pool import Backend, EpisodeJob, frames_path, run_jobs

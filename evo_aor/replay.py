@@ -24,7 +24,8 @@ from evo_aor.paths import existing_path
 from evo_aor.program import Program
 from evo_aor.runs.results import episode_config, load
 from evo_aor.runs.rundir import program_file
-from evo_aor.sim.episode import EpisodeConfig, StepView, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig, StepView
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
 from evo_aor.sim.tasks.base import CONTROL_FREQ

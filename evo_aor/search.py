@@ -56,7 +56,7 @@ def run(
     """Run (or resume) a search; the Python API behind the CLI. Raises SandboxRefused when a sandbox
     layer is missing where episodes run and `config.allow_weaker_sandbox` does not name it. `pool`:
     workers shared with other searches (an ablation's), used and left open; else the config's own."""
-    from evo_aor.sim.episode import episode_config_for
+    from evo_aor.sim.episode_config import episode_config_for
     from evo_aor.sim.tasks import get_task
     from evo_aor.workers.pool import Backend, EpisodePool
 

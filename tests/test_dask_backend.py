@@ -23,7 +23,7 @@ from support import fixture_program
 
 from evo_aor.mutators.llm.evidence import TILE
 from evo_aor.sandbox.client import PACKAGE_PARENT
-from evo_aor.sim.episode import EpisodeConfig
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.workers.dask_cluster import close_client
 from evo_aor.workers.pool import Backend, EpisodeJob, run_job, run_jobs
 

@@ -13,7 +13,8 @@ from support import fixture_program
 
 from evo_aor.runs.rundir import parse_key_frame_file_name
 from evo_aor.sandbox.client import PolicyLimits
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 

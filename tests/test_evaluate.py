@@ -11,7 +11,7 @@ from support import ISLANDS, PROGRAMS, fixture_program
 
 from evo_aor.cli import run_cli
 from evo_aor.evaluate import ProgramRejected, evaluate, main
-from evo_aor.sim.episode import EpisodeConfig
+from evo_aor.sim.episode_config import EpisodeConfig
 
 
 def test_evaluate_scores_seeds_on_two_workers_with_a_wilson_interval():

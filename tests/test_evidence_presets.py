@@ -21,7 +21,8 @@ from evo_aor.mutators.llm.mutator import LLMMutator
 from evo_aor.mutators.llm.prompting import Prompts, RunFacts
 from evo_aor.program import Program
 from evo_aor.search import run as search
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import get_task
 from evo_aor.sim.tasks.facts import measure

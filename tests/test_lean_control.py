@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from evo_aor.paths import seed_program_files
-from evo_aor.sim.episode import EpisodeConfig, StepView, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig, StepView
 from evo_aor.sim.lean_control import LeanStep, UnsupportedEnv
 from evo_aor.sim.tasks import TASKS, Simulation, get_task
 from evo_aor.sim.tasks.base import PROPRIOCEPTION, make_robosuite_env, seed_env
@@ -367,7 +368,7 @@ def test_unknown_physics_is_refused():
 
 def test_the_physics_setting_reaches_a_searchs_episodes():
     from evo_aor.search import _parser, config_from_args
-    from evo_aor.sim.episode import episode_config_for
+    from evo_aor.sim.episode_config import episode_config_for
 
     default = config_from_args(_parser().parse_args(["lift", "--mutator", "tune"]))
     chosen = config_from_args(_parser().parse_args(["lift", "--mutator", "tune", "--physics", "robosuite"]))

@@ -18,6 +18,7 @@ from engine_support import ISLANDS_DIR
 
 from evo_aor import ablate, analysis, replay, report
 from evo_aor.analysis import plots
+from evo_aor.analysis.figure_style import title_of
 from evo_aor.cli import run_cli
 from evo_aor.config import SearchConfig
 from evo_aor.paths import CHECKOUT
@@ -161,7 +162,7 @@ def test_every_figure_has_a_title_count_axes_integer_ticks_and_flat_data_in_word
             plots.confidence(run),
             plots.spend(run),
         ):
-            title = plots.title_of(figure)
+            title = title_of(figure)
             assert title
             drawn = [ax for ax in figure.axes if ax.axison]  # a lineage drawing or a statement has no axes
             if drawn:

@@ -15,7 +15,8 @@ from support import fixture_program
 from evo_aor.program import Program
 from evo_aor.sandbox.client import PolicyFailure, PolicyProcess
 from evo_aor.sandbox.validate import ValidationError, validate_source
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 
 CAMERA = {"name": "c", "K": np.eye(3).tolist(), "T_cam_to_world": np.eye(4).tolist(), "width": 4, "height": 4}
 

@@ -142,7 +142,8 @@ def test_the_python_api_refuses_too(tmp_path):
 
 EPISODE_CALL = """
 import json, sys
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 source = open(sys.argv[1]).read().replace("STRATEGY =", "while True:\\n    pass\\nSTRATEGY =", 1)
 outcome = run_episode(source, "lift", 0, EpisodeConfig(horizon=5))
 print(json.dumps({"mode": outcome.failure_mode, "failure": outcome.failure, "steps": outcome.steps}))

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from evo_aor.program import Program
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.tasks import TASKS
 
 ISLANDS = Path(__file__).resolve().parents[1] / "islands"

@@ -16,7 +16,8 @@ from evo_aor.cli import run_cli
 from evo_aor.mutators.llm.prompting import Prompts, RunFacts
 from evo_aor.runs.results import load
 from evo_aor.search import main as search_main
-from evo_aor.sim.episode import EpisodeConfig, run_episode, simulation_for
+from evo_aor.sim.episode import run_episode, simulation_for
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import AGENT_CAMERA, SIDE_CAMERA, TASKS, get_task
 from evo_aor.sim.tasks.facts import measure

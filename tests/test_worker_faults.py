@@ -10,7 +10,7 @@ import pytest
 from fault_support import assert_dead_worker_handled, assert_hung_worker_handled, search_with_a_fault
 from support import fixture_program
 
-from evo_aor.sim.episode import EpisodeConfig
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
 

@@ -2,7 +2,7 @@
 
 Each function takes a run (or an ablation) and returns a `matplotlib.figure.Figure` made without
 pyplot, so nothing depends on a GUI backend or global state: a notebook displays the figure it is
-given, the report saves it as PNG. Every figure has a title (`title_of`), axis labels with their
+given, the report saves it as PNG. Every figure has a title (`figure_style.title_of`), axis labels with their
 units, and integer ticks on count axes; a plot with nothing to show yet, or whose data is constant,
 says so in words instead of drawing an empty or flat line.
 """
@@ -15,13 +15,12 @@ import textwrap
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator, PercentFormatter
+from matplotlib.ticker import PercentFormatter
 
 from evo_aor import analysis
-from evo_aor.analysis import Ablation
+from evo_aor.analysis import figure_style as style
 from evo_aor.runs.results import Run
 
-AXES = {"candidates": "candidates proposed", "episodes": "search + selection episodes", "llm_calls": "LLM calls"}
 EVENT_STYLE = {
     "new_best": ("*", "tab:green", "new best"),
     "migration": (">", "tab:blue", "migration (arrives)"),
@@ -33,72 +32,33 @@ EVENT_STYLE = {
 }
 
 
-def _colour(index: int) -> str:
-    return f"C{index % 10}"
-
-
-def title_of(figure: Figure) -> str:
-    """A figure's title: its suptitle, else the first panel title ("" if it has none)."""
-    titles = [figure.get_suptitle(), *(ax.get_title() for ax in figure.axes)]
-    return next((t for t in titles if t), "")
-
-
-def _say(ax, text: str) -> None:
-    """Write `text` in an empty panel instead of a plot."""
-    wrapped = textwrap.fill(text, 60)
-    ax.text(0.5, 0.5, wrapped, ha="center", va="center", transform=ax.transAxes, fontsize=11, color="0.35")
-    ax.tick_params(left=False, bottom=False, labelleft=False, labelbottom=False)  # shared axes keep theirs
-
-
-def _statement(title: str, text: str) -> Figure:
-    """A figure that states in words what its data is (constant, or nothing yet), under its title."""
-    figure = Figure(figsize=(12, 1.1), layout="constrained")
-    ax = figure.subplots()
-    ax.text(0.5, 0.5, textwrap.fill(text, 110), ha="center", va="center", transform=ax.transAxes, fontsize=11)
-    ax.axis("off")
-    figure.suptitle(title)
-    return figure
-
-
-def _counts(ax, axis: str = "y") -> None:
-    """Integer ticks on a count axis ("x", "y" or "both")."""
-    for name in ("x", "y") if axis == "both" else (axis,):
-        getattr(ax, f"{name}axis").set_major_locator(MaxNLocator(integer=True))
-
-
-def _rates(ax) -> None:
-    """A success-rate axis in percent, 0 to 100."""
-    ax.set_ylim(-0.03, 1.03)
-    ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
-
-
 def best_so_far(run: Run) -> Figure:
     """Each island's best confirmed success with its Wilson interval, against candidates, episodes and
     LLM calls; migrations (arrivals) and restarts are marked on the island they happened to."""
     bests, marks = analysis.island_bests(run), analysis.markers(run)
     end = analysis.spent_at(run, [analysis.run_end(run)]).iloc[0]
     if bests.empty:
-        return _statement("Best so far per island", "No island best yet.")
+        return style.statement("Best so far per island", "No island best yet.")
     if bests.groupby("island")["rate"].nunique().max() <= 1:  # flat lines: say it instead
         last = bests.groupby("island").tail(1)
         held = "; ".join(
             f"island {r.island} {r.successes}/{r.n} (now program {r.program_id})" for r in last.itertuples()
         )
-        return _statement("Best so far per island", f"No island's best success changed during the run: {held}.")
+        return style.statement("Best so far per island", f"No island's best success changed during the run: {held}.")
     figure = Figure(figsize=(14, 4.2), layout="constrained")
     figure.suptitle("Best so far per island")
     axes = figure.subplots(1, 3, sharey=True)
-    for ax, x in zip(axes, AXES, strict=True):
-        ax.set_xlabel(AXES[x])
+    for ax, x in zip(axes, style.AXES, strict=True):
+        ax.set_xlabel(style.AXES[x])
         if x == "llm_calls" and end["llm_calls"] == 0:
-            _say(ax, analysis.no_llm_reason(run.config) or "no LLM call was made")
+            style.say(ax, analysis.no_llm_reason(run.config) or "no LLM call was made")
             continue
         for island, group in bests.groupby("island"):
             xs = np.append(group[x].to_numpy(float), end[x])
             ys = np.append(group["rate"].to_numpy(float), group["rate"].iloc[-1])
             low = np.append(group["low"].to_numpy(float), group["low"].iloc[-1])
             high = np.append(group["high"].to_numpy(float), group["high"].iloc[-1])
-            colour = _colour(int(island))
+            colour = style.colour(int(island))
             ax.step(xs, ys, where="post", color=colour, label=f"island {island}")
             ax.fill_between(xs, low, high, step="post", color=colour, alpha=0.12, linewidth=0)
             for kind in ("migration", "restart"):
@@ -110,8 +70,8 @@ def best_so_far(run: Run) -> Figure:
                 ax.scatter(
                     events[x], ys[np.clip(index, 0, None)], marker=marker, color=colour, edgecolor="k", s=70, zorder=3
                 )
-        _rates(ax)
-        _counts(ax, "x")
+        style.rates(ax)
+        style.counts(ax, "x")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("best confirmed success (%), band: 95% Wilson")
     handles, labels = axes[0].get_legend_handles_labels()
@@ -131,7 +91,7 @@ def lineage(run: Run, program_id: int | None = None, table: pd.DataFrame | None 
     `table`: `analysis.lineage(run, program_id)` when the caller has it already."""
     table = analysis.lineage(run, program_id) if table is None else table
     if table.empty:
-        return _statement("Lineage of the best program", "No best program yet.")
+        return style.statement("Lineage of the best program", "No best program yet.")
     figure = Figure(figsize=(12, max(2.5, 0.55 * len(table) + 1.2)), layout="constrained")
     ax = figure.subplots()
     rows = {int(r.id): i for i, r in enumerate(table.itertuples())}
@@ -179,10 +139,10 @@ def diversity(run: Run) -> Figure:
     table = analysis.diversity(run)
     title = "Diversity over time (lines offset slightly per island)"
     if table.empty:
-        return _statement(title, "No island members yet.")
+        return style.statement(title, "No island members yet.")
     if table["families"].nunique() == table["descriptors"].nunique() == 1:
         families, descriptors = int(table["families"].iloc[0]), int(table["descriptors"].iloc[0])
-        return _statement(
+        return style.statement(
             title,
             f"Constant: every island held {families} strategy {'family' if families == 1 else 'families'} and "
             f"{descriptors} behaviour descriptor{'' if descriptors == 1 else 's'} throughout.",
@@ -197,19 +157,21 @@ def diversity(run: Run) -> Figure:
     )
     for ax, (column, title, one) in zip(axes, panels, strict=True):
         ax.set_title(f"{title} held")
-        ax.set_xlabel(AXES["candidates"])
+        ax.set_xlabel(style.AXES["candidates"])
         ax.set_ylabel(f"{title} (count)")
         if table[column].nunique() == 1:
             count = int(table[column].iloc[0])
-            _say(ax, f"constant: every island held {count} {title if count != 1 else one} throughout")
+            style.say(ax, f"constant: every island held {count} {title if count != 1 else one} throughout")
             continue
         for island, group in table.groupby("island"):
             group = group.drop_duplicates("candidates", keep="last")  # several changes at one budget: the last
             xs = np.append(group["candidates"].to_numpy(float), end)
             ys = np.append(group[column].to_numpy(float), group[column].iloc[-1])
-            ax.step(xs, ys + 0.04 * int(island), where="post", color=_colour(int(island)), label=f"island {island}")
+            ax.step(
+                xs, ys + 0.04 * int(island), where="post", color=style.colour(int(island)), label=f"island {island}"
+            )
         ax.set_ylim(bottom=0)
-        _counts(ax, "both")
+        style.counts(ax, "both")
         ax.grid(alpha=0.3)
         ax.legend(loc="best")
     return figure
@@ -222,13 +184,13 @@ def families(run: Run) -> Figure:
     spans = analysis.family_spans(run)
     title = "Strategy families held per island"
     if spans.empty:
-        return _statement(title, "No island members yet.")
+        return style.statement(title, "No island members yet.")
     per_island = spans.groupby("island")
     if (per_island.size() == 1).all() and spans["held_at_end"].all():
         held = "; ".join(f"island {r.island}: {r.family}" for r in spans.itertuples())
-        return _statement(title, f"Each island held one strategy family from its founding to the end: {held}.")
+        return style.statement(title, f"Each island held one strategy family from its founding to the end: {held}.")
     lanes = list(dict.fromkeys(zip(spans["island"], spans["family"], strict=True)))
-    colours = {family: _colour(i) for i, family in enumerate(sorted(set(spans["family"])))}
+    colours = {family: style.colour(i) for i, family in enumerate(sorted(set(spans["family"])))}
     end = int(spans["until_candidates"].max())
     figure = Figure(figsize=(12, 1.4 + 0.32 * len(lanes)), layout="constrained")
     ax = figure.subplots()
@@ -241,8 +203,8 @@ def families(run: Run) -> Figure:
     ax.set_ylim(len(lanes) - 0.5, -0.5)
     ax.set_ylabel("island: strategy family")
     ax.set_xlim(-0.3, end + 1)
-    ax.set_xlabel(AXES["candidates"])
-    _counts(ax, "x")
+    ax.set_xlabel(style.AXES["candidates"])
+    style.counts(ax, "x")
     ax.grid(alpha=0.3, axis="x")
     ax.set_title(f"{title} (bar: while at least one member held it; number: most members at once)")
     return figure
@@ -252,19 +214,19 @@ def failure_modes(run: Run) -> Figure:
     """Search episodes per generation, stacked by outcome: success and each failure mode."""
     table = analysis.failure_modes(run)
     if table.empty:
-        return _statement("Outcomes of search episodes per generation", "No search episodes yet.")
+        return style.statement("Outcomes of search episodes per generation", "No search episodes yet.")
     figure = Figure(figsize=(10, 4), layout="constrained")
     ax = figure.subplots()
     ax.set_title("Outcomes of search episodes per generation")
     bottom = np.zeros(len(table))
     generations = table.index.to_numpy()
     for i, mode in enumerate(table.columns):
-        colour = "tab:green" if mode == "success" else _colour(i + 2)
+        colour = "tab:green" if mode == "success" else style.colour(i + 2)
         ax.bar(generations, table[mode], bottom=bottom, color=colour, label=mode, width=0.8)
         bottom += table[mode].to_numpy()
     ax.set_xlabel("generation (children decided on the island before it; founders 0)")
     ax.set_ylabel("search episodes (count)")
-    _counts(ax, "both")
+    style.counts(ax, "both")
     figure.legend(loc="outside right upper")
     return figure
 
@@ -276,7 +238,7 @@ def timeline(run: Run) -> Figure:
     start = analysis.run_start(run)
     islands = sorted(int(i) for i in run.programs["island"].unique()) or [0]
     if events.empty:
-        return _statement("Timeline", "No events yet.")
+        return style.statement("Timeline", "No events yet.")
     figure = Figure(figsize=(12, 1.2 + 0.6 * len(islands)), layout="constrained")
     ax = figure.subplots()
     ax.set_title("Timeline")
@@ -303,15 +265,17 @@ def confidence(run: Run) -> Figure:
     title = "Confidence vs the score change that followed"
     if run.calls.empty:
         reason = analysis.no_llm_reason(run.config) or "no LLM call was made yet"
-        return _statement(title, f"{reason[:1].upper()}{reason[1:]}.")
+        return style.statement(title, f"{reason[:1].upper()}{reason[1:]}.")
     if table.empty:
-        return _statement(title, f"{len(run.calls)} LLM call(s), no child with a stated confidence was scored.")
+        return style.statement(title, f"{len(run.calls)} LLM call(s), no child with a stated confidence was scored.")
     figure = Figure(figsize=(6, 4.2), layout="constrained")
     ax = figure.subplots()
     ax.set_title(title)
     jitter = np.random.default_rng(0).uniform(-0.01, 0.01, len(table))
     for i, (kind, group) in enumerate(table.groupby("kind")):
-        ax.scatter(group["confidence"], group["change"] + jitter[group.index], color=_colour(i), label=kind, alpha=0.8)
+        ax.scatter(
+            group["confidence"], group["change"] + jitter[group.index], color=style.colour(i), label=kind, alpha=0.8
+        )
     if len(table) >= 3:
         slope, intercept = np.polyfit(table["confidence"], table["change"], 1)
         xs = np.linspace(0, 1, 2)
@@ -335,103 +299,25 @@ def spend(run: Run) -> Figure:
     episodes.set_title("Episodes per split")
     llm.set_title("LLM tokens and cost")
     if table.empty:
-        _say(episodes, "nothing spent yet")
+        style.say(episodes, "nothing spent yet")
     else:
         for split in ("search", "selection", "held_out"):
             episodes.step(table["minutes"], table[f"{split}_episodes"], where="post", label=split)
         episodes.set_xlabel("minutes since the run started")
         episodes.set_ylabel("episodes run (cumulative count)")
-        _counts(episodes)
+        style.counts(episodes)
         episodes.legend(loc="upper left")
         episodes.grid(alpha=0.3)
     reason = analysis.token_reason(run)
     if reason:
-        _say(llm, f"{'unknown' if len(run.calls) else 'none'}: {reason}")
+        style.say(llm, f"{'unknown' if len(run.calls) else 'none'}: {reason}")
     else:
         llm.step(table["minutes"], table["tokens"], where="post", color="tab:purple")
         llm.set_ylabel("tokens, in + out + cache (cumulative)", color="tab:purple")
-        _counts(llm)
+        style.counts(llm)
         llm.set_xlabel("minutes since the run started")
         cost = llm.twinx()
         cost.step(table["minutes"], table["cost_usd"], where="post", color="tab:red", linestyle="--")
         cost.set_ylabel("cost (USD, dashed)", color="tab:red")
         llm.grid(alpha=0.3)
-    return figure
-
-
-def ablation_curves(ablation: Ablation) -> Figure:
-    """Per arm: the mean over repeats of the run's best confirmed success against candidates, with a
-    95% interval (Student-t over repeats; Wilson when there is one repeat)."""
-    curves = analysis.ablation_curves(ablation)
-    figure = Figure(figsize=(8, 4.2), layout="constrained")
-    ax = figure.subplots()
-    ax.set_title("Best so far per arm")
-    if curves.empty or curves["mean"].isna().all():
-        _say(ax, "no finished arm-repeat yet")
-        return figure
-    for i, (arm, group) in enumerate(curves.groupby("arm", sort=False)):
-        runs = int(group["runs"].iloc[0])
-        ax.step(group["candidates"], group["mean"], where="post", color=_colour(i), label=f"{arm} (n = {runs})")
-        ax.fill_between(group["candidates"], group["low"], group["high"], step="post", color=_colour(i), alpha=0.15)
-    ax.axhline(ablation.target, color="0.5", linestyle=":", label=f"target {ablation.target:.0%}")
-    _rates(ax)
-    _counts(ax, "x")
-    ax.set_xlabel(AXES["candidates"])
-    ax.set_ylabel("best confirmed success (%), mean over repeats")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    return figure
-
-
-def ablation_held_out(ablation: Ablation) -> Figure:
-    """Final held-out success of each run's best per arm: the mean with its interval, and every repeat."""
-    table, per_run = analysis.ablation_table(ablation), analysis.ablation_runs(ablation)
-    figure = Figure(figsize=(6, 4.2), layout="constrained")
-    ax = figure.subplots()
-    ax.set_title("Final held-out success per arm (dots: repeats)")
-    if per_run["held_out"].isna().all():
-        _say(ax, "no held-out scores yet")
-        return figure
-    for i, row in enumerate(table.itertuples()):
-        low, high = (row.low, row.high) if not math.isnan(row.low) else (row.pooled_low, row.pooled_high)
-        ax.bar(i, row.held_out_mean, color=_colour(i), alpha=0.5, width=0.6)
-        if not math.isnan(low):
-            error = [[row.held_out_mean - low], [high - row.held_out_mean]]
-            ax.errorbar(i, row.held_out_mean, error, color="k", capsize=6)
-        values = per_run[per_run["arm"] == row.arm]["held_out"]
-        ax.scatter(i + np.linspace(-0.12, 0.12, len(values)), values, color="k", s=18, zorder=3)
-    ax.set_xticks(range(len(table)), table["arm"])
-    ax.set_ylim(0, 1.05)
-    ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
-    ax.set_xlabel("arm")
-    ax.set_ylabel("held-out success of the best program (%)")
-    return figure
-
-
-def ablation_budget(ablation: Ablation) -> Figure:
-    """Candidates each run needed before its best reached the target; runs that never did sit above
-    the budget line."""
-    per_run = analysis.ablation_runs(ablation)
-    budget = int(ablation.manifest.get("search", {}).get("budget", 0))
-    figure = Figure(figsize=(6, 4.2), layout="constrained")
-    ax = figure.subplots()
-    ax.set_title("Budget to reach the target (above the line: never)")
-    if per_run.empty:
-        _say(ax, "no finished arm-repeat yet")
-        return figure
-    arms = list(ablation.arms)
-    for i, arm in enumerate(arms):
-        values = per_run[per_run["arm"] == arm]["candidates_to_target"].to_numpy(float)
-        shown = np.where(np.isfinite(values), values, budget * 1.1 + 1)
-        ax.scatter(i + np.linspace(-0.12, 0.12, len(values)), shown, color=_colour(i), s=40, zorder=3)
-        median = float(np.median(values)) if len(values) else math.nan
-        if math.isfinite(median):
-            ax.hlines(median, i - 0.25, i + 0.25, color="k", label="median" if i == 0 else None)
-    ax.axhline(budget, color="0.5", linestyle=":", label=f"budget {budget}")
-    ax.set_xticks(range(len(arms)), arms)
-    ax.set_xlabel("arm")
-    ax.set_ylabel(f"candidates to reach {ablation.target:.0%} (count)")
-    _counts(ax)
-    ax.set_ylim(-0.5, budget * 1.1 + 2)
-    ax.legend(loc="best")
     return figure

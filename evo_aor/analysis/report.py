@@ -30,6 +30,7 @@ import pandas as pd
 
 from evo_aor import analysis
 from evo_aor.analysis import plots
+from evo_aor.analysis.figure_style import title_of
 from evo_aor.runs.results import Run, episode_config, load
 from evo_aor.runs.rundir import parse_key_frame_file_name, program_file, program_frames_dir, seed_frames_dir
 
@@ -138,7 +139,7 @@ class RawHtml(str):
 
 def _figure_html(figure, note: str) -> str:
     """A plot as a <figure>: the PNG with its title as alt text, the title and `note` as its caption."""
-    title = plots.title_of(figure)
+    title = title_of(figure)
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=90)
     caption = f"<b>{html.escape(title)}</b>: {html.escape(note)}"

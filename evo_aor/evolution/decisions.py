@@ -1,4 +1,4 @@
-"""Carries out what a finished stage means: a candidate's next stage or its end, what a decided
+"""Founds the islands and carries out what a finished stage means: a candidate's next stage or its end, what a decided
 program does to its island, and migration, restarts and periodic resets after each generation.
 
 The choices are the pipeline's and the policy's (pure functions); this writes them down: program
@@ -17,6 +17,7 @@ from evo_aor.evolution.population import Population
 from evo_aor.evolution.records import ProgramRecords
 from evo_aor.evolution.state import RunState
 from evo_aor.mutators.base import Mutator
+from evo_aor.program import Program
 from evo_aor.vocab import Event, Kind, Role, Split, Stage, Status
 
 
@@ -34,6 +35,34 @@ class Decisions:
             mutator,
         )
         self.db = records.db
+
+    # -- founding -----------------------------------------------------------------------------
+
+    def found_islands(self, founders: list[tuple[Program, str]]) -> None:
+        """The islands and their first programs: seed program k (a program and its family) on island
+        k mod islands, cycled until every island has one; a program already placed is a reseed of the
+        first copy, placed once its founder is scored."""
+        first_by_hash: dict[str, int] = {}
+        self.state.islands[:] = [Island(i) for i in range(self.config.islands)]
+        for slot in range(max(self.config.islands, len(founders))):
+            (program, family), island = founders[slot % len(founders)], slot % self.config.islands
+            origin = first_by_hash.get(program.code_hash)
+            program_id = self.records.add(
+                program,
+                island=island,
+                parents=[],
+                kind=Kind.FOUNDER if origin is None else Kind.RESEED,
+                mutator="seed",
+                family=family,
+                origin=origin,
+                status=Status.EVALUATING if origin is None else Status.EVALUATED,
+            )
+            if origin is None:
+                first_by_hash[program.code_hash] = program_id
+                self.enqueue(Candidate(program_id, Role.FOUNDER, Stage.SEARCH))
+            else:
+                self.state.pending_copies.append((program_id, island))
+        self.db.add_event(Event.START, f"founded {self.config.islands} island(s) from {len(founders)} seed program(s)")
 
     # -- candidates ---------------------------------------------------------------------------
 

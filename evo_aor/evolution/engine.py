@@ -33,8 +33,7 @@ from evo_aor.evolution.views import Views
 from evo_aor.mutators.base import MutationContext, Mutator, MutatorFatal, Proposal
 from evo_aor.program import Program
 from evo_aor.runs.rundir import RunDirectory
-from evo_aor.sandbox.validate import ValidationError
-from evo_aor.sim.episode import episode_config_for
+from evo_aor.sim.episode_config import episode_config_for
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.vocab import Event, FailureMode, Kind, Role, Split, Stage, Status
 from evo_aor.workers.pool import EpisodePool
@@ -124,31 +123,9 @@ class Engine:
     # -- founding, restoring, the snapshot ------------------------------------------------------
 
     def _found_islands(self) -> None:
-        first_by_hash: dict[str, int] = {}
-        founders = [Program.from_file(path) for path in self.founder_files]
+        founders = [(Program.from_file(path), Path(path).stem) for path in self.founder_files]
         with self.db.transaction():
-            self.state.islands[:] = [Island(i) for i in range(self.config.islands)]
-            for slot in range(max(self.config.islands, len(founders))):
-                program, island = founders[slot % len(founders)], slot % self.config.islands
-                origin = first_by_hash.get(program.code_hash)
-                program_id = self.records.add(
-                    program,
-                    island=island,
-                    parents=[],
-                    kind=Kind.FOUNDER if origin is None else Kind.RESEED,
-                    mutator="seed",
-                    family=Path(self.founder_files[slot % len(founders)]).stem,
-                    origin=origin,
-                    status=Status.EVALUATING if origin is None else Status.EVALUATED,
-                )
-                if origin is None:
-                    first_by_hash[program.code_hash] = program_id
-                    self.decisions.enqueue(Candidate(program_id, Role.FOUNDER, Stage.SEARCH))
-                else:
-                    self.state.pending_copies.append((program_id, island))
-            self.db.add_event(
-                Event.START, f"founded {self.config.islands} island(s) from {len(founders)} seed program(s)"
-            )
+            self.decisions.found_islands(founders)
             self._save_state()
 
     def _restore(self) -> None:
@@ -241,7 +218,9 @@ class Engine:
         self.state.explore_next.discard(context.island)
         with self.db.transaction():
             self.state.counters["proposals"] += 1
-            program_id = self._record_proposal(proposal, context)
+            program_id = self.records.add_proposal(proposal, context)
+            if program_id is not None and self.population.meta[program_id].status == Status.EVALUATING:
+                self.decisions.enqueue(Candidate(program_id, Role.CHILD, Stage.CASCADE, proposal=proposal))
             if program_id is None or self.population.meta[program_id].status != Status.EVALUATING:
                 island.generation += 1
                 status = self.population.meta[program_id].status if program_id else "dropped"
@@ -250,44 +229,6 @@ class Engine:
                 self.decisions.after_generation(island)
             self._save_state()
         self._check_failures(proposal)
-
-    def _record_proposal(self, proposal: Proposal, context: MutationContext) -> int | None:
-        """Store a proposal's calls and child; returns the child's id (None if there is no child)."""
-        calls = [
-            self.db.add_call(island=context.island, parent_id=context.parent.id, **call) for call in proposal.calls
-        ]
-        if proposal.source is None:
-            self.db.add_event(
-                Event.DROPPED, f"{proposal.kind} proposal dropped: {proposal.reason}", context.island, context.parent.id
-            )
-            return None
-        try:
-            program = Program(proposal.source)
-        except ValidationError as error:
-            self.db.add_event(Event.REJECTION, f"child rejected: {error}", context.island, context.parent.id)
-            return None
-        duplicate = self.population.holder_of(program.code_hash)
-        program_id = self.records.add(
-            program,
-            island=context.island,
-            parents=[context.parent.id] + ([context.partner.id] if context.partner else []),
-            kind=proposal.kind,
-            mutator=proposal.mutator,
-            family=proposal.family or self.population.meta[context.parent.id].family,
-            origin=None,
-            status=Status.DUPLICATE if duplicate is not None else Status.EVALUATING,
-            strategy=proposal.strategy,
-            diagnosis=proposal.diagnosis,
-            confidence=proposal.confidence,
-            reason=proposal.reason,
-        )
-        self.db.link_calls(calls, program_id)
-        if duplicate is not None:
-            message = f"child {program_id} duplicates program {duplicate}; not evaluated"
-            self.db.add_event(Event.DUPLICATE, message, context.island, program_id)
-            return program_id
-        self.decisions.enqueue(Candidate(program_id, Role.CHILD, Stage.CASCADE, proposal=proposal))
-        return program_id
 
     def _mutator_error(self, context: MutationContext, error: Exception) -> Proposal:
         """The proposal a mutator's exception stands for; the traceback goes to the events and log."""

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from evo_aor.runs.rundir import program_frames_dir
-from evo_aor.sim.episode import EpisodeConfig
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.vocab import Event, FailureMode, Split
 from evo_aor.workers.pool import EpisodeJob, EpisodePool

@@ -1,5 +1,5 @@
-"""Programs written down: a new program's database row and source file, copies of programs, and the
-population's in-memory view of every row."""
+"""Programs written down: a new program's database row and source file, a proposal's calls and child,
+copies of programs, and the population's in-memory view of every row."""
 
 from __future__ import annotations
 
@@ -8,9 +8,11 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from evo_aor.evolution.population import Population, ProgramMeta
+from evo_aor.mutators.base import MutationContext, Proposal
 from evo_aor.program import Program
 from evo_aor.runs.rundir import RunDirectory
-from evo_aor.vocab import Kind, Status
+from evo_aor.sandbox.validate import ValidationError
+from evo_aor.vocab import Event, Kind, Status
 
 
 class ProgramRecords:
@@ -58,6 +60,43 @@ class ProgramRecords:
         path.write_text(program.source)
         self.db.update_program(program_id, path=str(path))
         self.remember(self.db.program(program_id))
+        return program_id
+
+    def add_proposal(self, proposal: Proposal, context: MutationContext) -> int | None:
+        """A proposal's calls and child: the child's id (its status EVALUATING unless it duplicates a
+        program), or None when there is no child (dropped, or rejected by validation)."""
+        calls = [
+            self.db.add_call(island=context.island, parent_id=context.parent.id, **call) for call in proposal.calls
+        ]
+        if proposal.source is None:
+            self.db.add_event(
+                Event.DROPPED, f"{proposal.kind} proposal dropped: {proposal.reason}", context.island, context.parent.id
+            )
+            return None
+        try:
+            program = Program(proposal.source)
+        except ValidationError as error:
+            self.db.add_event(Event.REJECTION, f"child rejected: {error}", context.island, context.parent.id)
+            return None
+        duplicate = self.population.holder_of(program.code_hash)
+        program_id = self.add(
+            program,
+            island=context.island,
+            parents=[context.parent.id] + ([context.partner.id] if context.partner else []),
+            kind=proposal.kind,
+            mutator=proposal.mutator,
+            family=proposal.family or self.population.meta[context.parent.id].family,
+            origin=None,
+            status=Status.DUPLICATE if duplicate is not None else Status.EVALUATING,
+            strategy=proposal.strategy,
+            diagnosis=proposal.diagnosis,
+            confidence=proposal.confidence,
+            reason=proposal.reason,
+        )
+        self.db.link_calls(calls, program_id)
+        if duplicate is not None:
+            message = f"child {program_id} duplicates program {duplicate}; not evaluated"
+            self.db.add_event(Event.DUPLICATE, message, context.island, program_id)
         return program_id
 
     def copy(self, program_id: int, island: int, kind: str, migrant: bool = False) -> int:

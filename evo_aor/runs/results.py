@@ -16,7 +16,7 @@ from evo_aor.runs.rundir import DATABASE_FILE
 from evo_aor.runs.store import read_only, recorded_outcome, tables_of
 
 if TYPE_CHECKING:
-    from evo_aor.sim.episode import EpisodeConfig
+    from evo_aor.sim.episode_config import EpisodeConfig
 
 ISLAND_COLUMNS = ["id", "time", "island", "generation", "members", "best", "archive", "run_best"]
 
@@ -92,7 +92,7 @@ def program_scores(run: Run, split: str = "search") -> pd.DataFrame:
 def episode_config(run: Run, horizon: int | None = None) -> EpisodeConfig:
     """The EpisodeConfig of the run's episodes (horizon and time limits, no per-step trace), to run one
     of its programs again for a report or a video; `horizon` overrides the run's."""
-    from evo_aor.sim.episode import episode_config_for  # the simulator stack, only when an episode will run
+    from evo_aor.sim.episode_config import episode_config_for  # the simulator stack, only when an episode will run
 
     known = {f.name for f in fields(SearchConfig)}
     config = make_config(**{k: v for k, v in run.config.items() if k in known})

@@ -31,13 +31,8 @@ or impedance mode, a moving base, observable noise or delay) is refused at const
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import mujoco
-import numba
 import numpy as np
-from llvmlite import binding
-from numba import types
 from robosuite.controllers.composite.composite_controller import CompositeController
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController
 from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
@@ -45,8 +40,9 @@ from robosuite.environments.base import MujocoEnv
 from robosuite.environments.manipulation.wipe import Wipe
 from robosuite.robots.fixed_base_robot import FixedBaseRobot
 from robosuite.utils import transform_utils as T
-from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 from robosuite.utils.observables import NO_CORRUPTION, NO_DELAY, NO_FILTER
+
+from evo_aor.sim.osc_kernels import compiled_products, osc_substeps, osc_torques
 
 
 class UnsupportedEnv(ValueError):
@@ -252,13 +248,13 @@ class _Arm:
 
     def run(self, count: int) -> None:
         """`count` whole substeps (mj_step1, torques, mj_step2) in one compiled call."""
-        _osc_substeps(count, *self._kernel_arguments())
+        osc_substeps(count, *self._kernel_arguments())
 
     def apply(self, gather: bool) -> None:
         """robosuite's OSC torques (uncoupled position and orientation, nullspace posture) into data.ctrl;
         `gather`: first take the arm's state from MuJoCo as robosuite's controller update does (else the
         state in place is used)."""
-        _osc_torques(gather, *self._kernel_arguments())
+        osc_torques(gather, *self._kernel_arguments())
 
 
 class _Gripper:
@@ -364,7 +360,7 @@ def _check_blas(nv: int, draws: int = 200) -> None:
         jacobian = rng.standard_normal((6, 6))
         wrench = rng.standard_normal(6) * 10.0 ** rng.uniform(-2, 2, 6)
         numpy_sums = (np.dot(site_jacobian, velocity), np.dot(inertia, force), np.dot(jacobian.T, wrench))
-        compiled_sums = _compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench)
+        compiled_sums = compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench)
         if not all(np.array_equal(a, b) for a, b in zip(numpy_sums, compiled_sums, strict=True)):
             raise UnsupportedEnv("numba's BLAS and numpy's sum in different orders here: use robosuite's step")
 
@@ -391,88 +387,3 @@ def _check_controller(part: str, controller) -> None:
             raise UnsupportedEnv(f"{part}: an interpolated gripper is not reproduced")
     else:
         raise UnsupportedEnv(f"{part}: {type(controller).__name__} is not reproduced (OSC_POSE and GRIP only)")
-
-
-# -- the compiled substep ------------------------------------------------------------------------------------
-
-# MuJoCo's own functions, called from the compiled substeps by name (the library its Python bindings loaded),
-# pointers passed as integers. Called this way MuJoCo's errors are not turned into Python exceptions: an
-# mjERROR in mj_step1/mj_step2 (none arises for a valid model short of memory exhaustion) ends the process.
-binding.load_library_permanently(next(Path(mujoco.__file__).parent.glob("libmujoco.so*")).as_posix())
-_mj_jacSite = types.ExternalFunction(
-    "mj_jacSite", types.void(types.uintp, types.uintp, types.uintp, types.uintp, types.intc)
-)
-_mj_fullM = types.ExternalFunction("mj_fullM", types.void(types.uintp, types.uintp, types.uintp))
-_mj_step1 = types.ExternalFunction("mj_step1", types.void(types.uintp, types.uintp))
-_mj_step2 = types.ExternalFunction("mj_step2", types.void(types.uintp, types.uintp))
-
-
-@numba.njit(cache=True)
-def _osc_substeps(
-    count, model, data, site, jacp, jacr, full_mass, qM, site_xpos, site_xmat, qpos, qvel, dofs, qpos_index,
-    centre_jacp, centre_jacr, qfrc_bias,
-    ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori, joint_pos, joint_vel, mass,
-    desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
-):  # fmt: skip
-    """`count` whole substeps: mj_step1, the arm's torques, mj_step2."""
-    for _ in range(count):
-        _mj_step1(model, data)
-        _osc_torques(
-            True, model, data, site, jacp, jacr, full_mass, qM, site_xpos, site_xmat, qpos, qvel, dofs, qpos_index,
-            centre_jacp, centre_jacr, qfrc_bias, ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori,
-            joint_pos, joint_vel, mass, desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
-        )  # fmt: skip
-        _mj_step2(model, data)
-
-
-@numba.njit(cache=True)
-def _osc_torques(
-    gather, model, data, site, jacp, jacr, full_mass, qM, site_xpos, site_xmat, qpos, qvel, dofs, qpos_index,
-    centre_jacp, centre_jacr, qfrc_bias,
-    ref_pos, ref_ori, ref_vel_pos, ref_vel_ori, J_full, J_pos, J_ori, joint_pos, joint_vel, mass,
-    desired_pos, desired_ori, kp, kd, initial_joint, low, high, actuators, ctrl,
-):  # fmt: skip
-    """robosuite's controller update when `gather` (its fancy-indexed copies, its site velocities), then its
-    run_controller: PD force and torque on the pose error, the operational-space matrices, decoupled wrench,
-    Jacobian transpose plus gravity compensation plus nullspace posture, clipped as robot.control clips."""
-    if gather:
-        _mj_jacSite(model, data, jacp.ctypes.data, jacr.ctypes.data, site)
-        _mj_fullM(model, full_mass.ctypes.data, qM.ctypes.data)
-        for r in range(3):
-            ref_pos[r] = site_xpos[site, r]
-            for c in range(3):
-                ref_ori[r, c] = site_xmat[site, 3 * r + c]
-        for j in range(dofs.size):
-            dof = dofs[j]
-            for r in range(3):
-                J_pos[r, j] = J_full[r, j] = jacp[r, dof]
-                J_ori[r, j] = J_full[3 + r, j] = jacr[r, dof]
-            joint_pos[j] = qpos[qpos_index[j]]
-            joint_vel[j] = qvel[dof]
-            for k in range(dofs.size):
-                mass[j, k] = full_mass[dof, dofs[k]]
-        ref_vel_pos[:] = np.dot(jacp, qvel)
-        ref_vel_ori[:] = np.dot(jacr, qvel)
-    base_vel_pos, base_vel_ori = np.dot(centre_jacp, qvel), np.dot(centre_jacr, qvel)
-    ori_error = orientation_error(desired_ori, ref_ori)
-    force, torque = np.empty(3), np.empty(3)
-    for i in range(3):
-        force[i] = (desired_pos[i] - ref_pos[i]) * kp[i] + -(ref_vel_pos[i] - base_vel_pos[i]) * kd[i]
-        torque[i] = ori_error[i] * kp[3 + i] + -(ref_vel_ori[i] - base_vel_ori[i]) * kd[3 + i]
-    _, lambda_pos, lambda_ori, nullspace = opspace_matrices(mass, J_full, J_pos, J_ori)
-    wrench = np.concatenate((np.dot(lambda_pos, force), np.dot(lambda_ori, torque)))
-    torques = np.dot(J_full.T, wrench)
-    posture = nullspace_torques(mass, nullspace, initial_joint, joint_pos, joint_vel)
-    for i in range(dofs.size):
-        command = (torques[i] + qfrc_bias[dofs[i]]) + posture[i]
-        if command < low[i]:  # np.clip, NaN kept
-            command = low[i]
-        elif command > high[i]:
-            command = high[i]
-        ctrl[actuators[i]] = command
-
-
-@numba.njit(cache=True)
-def _compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench):
-    """The matrix-vector products of the substep, taken as it takes them (for `_check_blas`)."""
-    return np.dot(site_jacobian, velocity), np.dot(inertia, force), np.dot(jacobian.T, wrench)

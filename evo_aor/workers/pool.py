@@ -30,7 +30,8 @@ from evo_aor.runs.rundir import save_key_frames
 from evo_aor.sandbox.client import PolicyFailure, PolicyLimits, probe_layers
 from evo_aor.sandbox.layers import LAYERS
 from evo_aor.secrets import is_secret_name, scrubbed_environ
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 
 BACKENDS = ("loky", "dask", "inline")

@@ -16,7 +16,8 @@ import numpy as np
 from evo_aor.program import Program
 from evo_aor.sandbox.client import PolicyLimits
 from evo_aor.sandbox.validate import ValidationError
-from evo_aor.sim.episode import EpisodeConfig, run_episode
+from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 
 HERE = Path(__file__).resolve().parent

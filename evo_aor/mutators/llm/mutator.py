@@ -31,7 +31,7 @@ from evo_aor.program import Program
 from evo_aor.runs.rundir import DATABASE_FILE, RunDirectory
 from evo_aor.runs.store import recorded_replies as read_recorded_replies
 from evo_aor.sandbox.validate import ValidationError
-from evo_aor.sim.episode import episode_config_for
+from evo_aor.sim.episode_config import episode_config_for
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import get_task
 from evo_aor.sim.tasks.facts import measure
