@@ -25,6 +25,7 @@ from evo_aor.sim.diagnostics import classify_failure, detect_oscillation
 from evo_aor.sim.episode_config import EpisodeConfig, StepView
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import AGENT_CAMERA, SIDE_CAMERA, SimState, Simulation, Task, get_task
+from evo_aor.sim.truth_record import TruthRecord, rounded_positions
 from evo_aor.vision import gripper_yaw
 
 DONE_PHASE = "done"
@@ -94,6 +95,7 @@ class _EpisodeRunner:
         self._render_s = 0.0
         self._startup_s = 0.0
         self._truth_s = 0.0
+        self._event_frames = 0  # key frames saved for events, at most MAX_EVENT_FRAMES
 
     # -- the loop ----------------------------------------------------------------------------
 
@@ -102,12 +104,12 @@ class _EpisodeRunner:
         renders_before = self.sim.render_count
         proprio = self.sim.reset(self.seed)
         self.initial = self.sim.truth()
-        self.outcome.initial_object_positions = _lists(self.initial.object_positions)
+        self.outcome.initial_object_positions = rounded_positions(self.initial.object_positions)
         self.outcome.initial_object_yaws = {name: round(yaw, 4) for name, yaw in self.initial.object_yaws.items()}
         self.outcome.initial_state_digest = self.sim.state_digest()
         self.outcome.initial_gripper_yaw = round(gripper_yaw(proprio["eef_quat"]), 4)
         self.outcome.cameras = {name: self.sim.camera(name).to_dict() for name in (AGENT_CAMERA, SIDE_CAMERA)}
-        self._diagnostics_start()
+        self.truth_record = TruthRecord(self.task, self.initial)
         policy = PolicyProcess(self.config.limits)
         try:
             self._loop(policy, proprio, started)
@@ -158,7 +160,8 @@ class _EpisodeRunner:
             truth_started = time.perf_counter()
             state = self.sim.truth()
             self._truth_s += time.perf_counter() - truth_started
-            self._diagnostics_update(step, state, reply.phase)
+            for why in self.truth_record.update(step, state):
+                self._event_frame(step, reply.phase, why, state)
             if self.on_step is not None:
                 self.on_step(StepView(step, reply.phase, reply.features, action, state.success, self._render_rgb))
             held = held + 1 if state.success else 0
@@ -275,7 +278,7 @@ class _EpisodeRunner:
                 "why": why,
                 "files": files,
                 "estimated": {k: None if v is None else v.tolist() for k, v in estimated.items()},
-                "true": _lists(state.object_positions),
+                "true": rounded_positions(state.object_positions),
                 "eef": state.eef_pos.tolist(),
             }
         )
@@ -289,63 +292,13 @@ class _EpisodeRunner:
         self._frame_cache = {}  # the frame of this step shows the state before it
         self._key_frame(step + 1, phase, why, None, state)
 
-    # -- diagnostics ---------------------------------------------------------------------------
-
-    def _diagnostics_start(self) -> None:
-        task, initial = self.task, self.initial
-        self._contact_steps = dict.fromkeys(initial.finger_contacts, 0)
-        self._first_contact: dict[str, int | None] = dict.fromkeys(initial.finger_contacts, None)
-        self._grasp_steps = 0
-        self._grasp_steps_by_object = dict.fromkeys(task.grasp_objects, 0)
-        self._first_grasp: int | None = None
-        self._grasp_losses = 0
-        self._was_holding = False
-        self._rest_z = {name: float(initial.object_positions[name][2]) for name in task.grasp_objects}
-        self._max_lift = 0.0
-        self._max_displacement = dict.fromkeys(task.watched_objects, 0.0)
-        self._best_staged = initial.staged_reward
-        self._min_dist = float("inf")
-        self._event_frames = 0
-
-    def _diagnostics_update(self, step: int, state: SimState, phase: str) -> None:
-        for name, touching in state.finger_contacts.items():
-            if touching:
-                self._contact_steps[name] += 1
-                if self._first_contact[name] is None:
-                    self._first_contact[name] = step
-                    if name in self.task.watched_objects:
-                        self._event_frame(step, phase, "touch", state)
-        for name, grasped in state.grasped.items():
-            self._grasp_steps_by_object[name] += grasped
-        if state.holding:
-            self._grasp_steps += 1
-            if self._first_grasp is None:
-                self._first_grasp = step
-            if not self._was_holding:
-                self._event_frame(step, phase, "grasp", state)
-        elif self._was_holding:
-            self._grasp_losses += 1
-            self._event_frame(step, phase, "drop", state)
-        self._was_holding = state.holding
-        # Objects are placed about 1 cm above the table and drop at the start: heights are measured
-        # from the lowest point seen so far (the resting height), displacement in x-y only.
-        for name in self._rest_z:
-            height = float(state.object_positions[name][2])
-            self._rest_z[name] = min(self._rest_z[name], height)
-            self._max_lift = max(self._max_lift, height - self._rest_z[name])
-        for name in self._max_displacement:
-            moved = state.object_positions[name][:2] - self.initial.object_positions[name][:2]
-            self._max_displacement[name] = max(self._max_displacement[name], float(np.linalg.norm(moved)))
-        self._best_staged = max(self._best_staged, state.staged_reward)
-        self._min_dist = min(self._min_dist, state.reach_distance)
-        self._final_state = state
-
     def _finish(self, renders_before: int, started: float) -> None:
         outcome = self.outcome
-        final = getattr(self, "_final_state", self.initial)
-        outcome.best_staged_reward = round(self._best_staged, 4)
+        record = self.truth_record
+        final = record.final
+        outcome.best_staged_reward = round(record.best_staged, 4)
         outcome.final_staged_reward = round(final.staged_reward, 4)
-        outcome.min_eef_target_dist = None if outcome.steps == 0 else round(self._min_dist, 4)
+        outcome.min_eef_target_dist = None if outcome.steps == 0 else round(record.min_dist, 4)
         outcome.oscillation = detect_oscillation(np.array(self._eef_path))
         times = np.array([t for t in self._policy_ms if np.isfinite(t)])
         if len(times):
@@ -354,18 +307,7 @@ class _EpisodeRunner:
                 "p95": round(float(np.percentile(times, 95)), 3),
                 "max": round(float(times.max()), 3),
             }
-        outcome.diagnostics = {
-            "finger_contact_steps": self._contact_steps,
-            "first_finger_contact": self._first_contact,
-            "grasp_steps": self._grasp_steps,  # steps holding any grasp object
-            "grasp_steps_by_object": self._grasp_steps_by_object,
-            "first_grasp_step": self._first_grasp,
-            "grasp_losses": self._grasp_losses,
-            "max_lift_m": round(self._max_lift, 4),
-            "watched_displacement_m": {k: round(v, 4) for k, v in self._max_displacement.items()},  # x-y
-            "final_object_positions": _lists(final.object_positions),
-            "final_grasped": final.holding,
-        }
+        outcome.diagnostics = record.diagnostics()
         if self.frames_dir is not None and outcome.steps > 0:
             self._frame_cache = {}
             self._key_frame(outcome.steps, outcome.final_phase, "last", None, final)
@@ -406,7 +348,3 @@ def _position(features: dict | None, key: str) -> np.ndarray | None:
     except (TypeError, ValueError):
         return None
     return array[:3] if array.size >= 3 and np.isfinite(array[:3]).all() else None
-
-
-def _lists(positions: dict[str, np.ndarray]) -> dict[str, list[float]]:
-    return {name: [round(float(v), 5) for v in pos] for name, pos in positions.items()}
