@@ -22,7 +22,7 @@ from pathlib import Path
 
 from evo_aor.cli import UsageError, run_cli
 from evo_aor.config import PHYSICS
-from evo_aor.evolution.stats import wilson_interval
+from evo_aor.evolution.scoring import Score, SeedResult
 from evo_aor.program import Program
 from evo_aor.sandbox.client import PolicyLimits
 from evo_aor.sandbox.layers import FLAG, LAYERS, check_reports, parse_layers, weaker_text
@@ -54,24 +54,18 @@ class Evaluation:
         return len(self.outcomes)
 
     @property
-    def successes(self) -> int:
-        return sum(o.success for o in self.outcomes)
-
-    @property
-    def success_rate(self) -> float:
-        return self.successes / self.n if self.n else 0.0
-
-    @property
-    def interval(self) -> tuple[float, float]:
-        return wilson_interval(self.successes, self.n)
+    def score(self) -> Score:
+        """Successes, rate and Wilson interval, as the search scores a program."""
+        return Score.of(SeedResult.of(o) for o in self.outcomes)
 
     def to_dict(self) -> dict:
-        low, high = self.interval
+        score = self.score
+        low, high = score.interval
         return {
             "task": self.task,
             "program_hash": self.program_hash,
-            "success_rate": self.success_rate,
-            "successes": self.successes,
+            "success_rate": score.rate,
+            "successes": score.successes,
             "n": self.n,
             "ci_low": low,
             "ci_high": high,
@@ -144,11 +138,9 @@ def format_table(evaluation: Evaluation) -> str:
             f"{o.seed:>10}  {'yes' if o.success else 'no':>3}  {o.steps:>5}  {o.final_phase[:12]:<12}  "
             f"{o.best_staged_reward:>6.2f}  {o.failure or ''}"
         )
-    low, high = evaluation.interval
-    lines.append(
-        f"success {evaluation.successes}/{evaluation.n} = {evaluation.success_rate:.0%} "
-        f"(95% Wilson interval {low:.0%}-{high:.0%})"
-    )
+    score = evaluation.score
+    low, high = score.interval
+    lines.append(f"success {score.successes}/{score.n} = {score.rate:.0%} (95% Wilson interval {low:.0%}-{high:.0%})")
     if evaluation.weaker_sandbox:
         lines.append(f"sandbox: {weaker_text(evaluation.weaker_sandbox)} ({FLAG})")
     return "\n".join(lines)

@@ -18,8 +18,8 @@ def test_evaluate_scores_seeds_on_two_workers_with_a_wilson_interval():
     config = EpisodeConfig(horizon=120, record_trace=False)
     evaluation = evaluate(fixture_program("grasp"), "lift", [3, 1, 2], workers=2, config=config)
     assert [o.seed for o in evaluation.outcomes] == [1, 2, 3]
-    assert evaluation.successes == 3 and evaluation.n == 3
-    low, high = evaluation.interval
+    assert evaluation.score.successes == 3 and evaluation.n == 3
+    low, high = evaluation.score.interval
     assert 0.4 < low < 0.5 and high == 1.0
     assert len({o.worker_pid for o in evaluation.outcomes}) == 2
 
