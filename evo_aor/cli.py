@@ -9,7 +9,7 @@ import sys
 from collections.abc import Callable
 
 from evo_aor.config import ConfigError
-from evo_aor.errors import PromptError, SandboxRefused, UnknownTaskError, UsageError
+from evo_aor.errors import PromptError, SandboxRefused, UnknownTaskError, UnsupportedEnv, UsageError
 from evo_aor.sandbox.validate import ValidationError
 from evo_aor.secrets import API_KEYS, hold_secret
 from evo_aor.seeds import SeedRangeError
@@ -30,6 +30,7 @@ INPUT_ERRORS = (
     UnknownTaskError,
     PromptError,
     SandboxRefused,
+    UnsupportedEnv,
     FileNotFoundError,
 )
 

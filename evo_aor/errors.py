@@ -20,6 +20,10 @@ class PromptError(ValueError):
     """A prompts directory without a template, or a template missing a placeholder's value."""
 
 
+class UnsupportedEnv(ValueError):
+    """An env uses something the lean control step does not reproduce; str is one line."""
+
+
 class SandboxRefused(ValueError):
     """A sandbox layer is missing and the user did not accept it: `lines` says which, one per layer."""
 

@@ -337,6 +337,27 @@ def test_seed_program_episodes_are_the_same_under_both_physics(task, program):
         )
 
 
+# -- numpy's BLAS from compiled code ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("layout", ["C", "F"])
+def test_compiled_products_sum_as_numpy_does(layout):
+    """On machines where scipy's BLAS (numba's) and numpy's pick different kernels, numba's own np.dot
+    disagrees with numpy on most of these draws; the lean step's product must agree on all of them."""
+    from evo_aor.sim.numpy_blas import NUMPY_BLAS, numpy_dot
+
+    assert NUMPY_BLAS is not None
+    rng = np.random.default_rng(1)
+    for rows, columns in [(3, 7), (3, 13), (3, 30), (6, 6), (7, 6), (3, 3)]:
+        for _ in range(100):
+            scales = 10.0 ** rng.uniform(-3, 3, (rows, columns))
+            matrix = np.asarray(rng.standard_normal((rows, columns)) * scales, order=layout)
+            vector = rng.standard_normal(columns) * 10.0 ** rng.uniform(-3, 3, columns)
+            assert np.array_equal(numpy_dot(matrix, vector), np.dot(matrix, vector))
+        transposed, wrench = np.ascontiguousarray(matrix).T, rng.standard_normal(rows)  # as J_full.T is taken
+        assert np.array_equal(numpy_dot(transposed, wrench), np.dot(transposed, wrench))
+
+
 # -- refusals -------------------------------------------------------------------------------------------------
 
 

@@ -12,9 +12,9 @@ does, in the same order and with the same float operations:
   (`mj_jacSite`, `mj_fullM`, robosuite's fancy-indexed copies), the torques, `mj_step2`;
 - the torques are robosuite's run_controller: its own compiled kernels (`orientation_error`,
   `opspace_matrices`, `nullspace_torques`), the elementwise arithmetic around them in its element order,
-  and its matrix-vector products, which it takes in numpy and this takes in numba: numba's BLAS must sum as
-  numpy's does, which `LeanStep` checks, and the arrays keep robosuite's layouts (a layout picks the BLAS
-  kernel, so the order of the sums);
+  and its matrix-vector products, which it takes in numpy and this takes from compiled code in numpy's own
+  BLAS library (`numpy_blas`), with the arguments numpy passes and robosuite's layouts (a layout picks the
+  BLAS kernel, so the order of the sums), which `LeanStep` checks;
 - after the substeps, `env.timestep`, `env.cur_time`, `env.done`, and `env._post_action(action)` where an
   env changes state there (Wipe removes the markers it wiped); elsewhere the reward, a function of the state,
   is computed when `reward` asks for it, before the next step, as robosuite computes it after the substeps.
@@ -42,11 +42,9 @@ from robosuite.robots.fixed_base_robot import FixedBaseRobot
 from robosuite.utils import transform_utils as T
 from robosuite.utils.observables import NO_CORRUPTION, NO_DELAY, NO_FILTER
 
+from evo_aor.errors import UnsupportedEnv
+from evo_aor.sim.numpy_blas import NUMPY_BLAS
 from evo_aor.sim.osc_kernels import compiled_products, osc_substeps, osc_torques
-
-
-class UnsupportedEnv(ValueError):
-    """The env uses something the lean step does not reproduce; str is one line."""
 
 
 class LeanStep:
@@ -347,10 +345,15 @@ def _check_env(env, observed: tuple[str, ...]) -> None:
             raise UnsupportedEnv(f"observable {name} is disabled or has noise, a filter or a delay")
 
 
+_USE_ROBOSUITE = "run robosuite's step (--physics robosuite)"
+
+
 def _check_blas(nv: int, draws: int = 200) -> None:
-    """The compiled substep takes in numba the matrix-vector products robosuite takes in numpy: numba calls
-    scipy's BLAS, numpy its own. Both must give the same sums here, for the shapes and layouts the substep
-    uses (the same kernels do; different kernels disagree on most random draws)."""
+    """The compiled substep takes the matrix-vector products robosuite takes in numpy through numpy's own BLAS
+    library: both must give the same sums here, for the shapes and layouts the substep uses (the same call
+    does; a different kernel or argument order disagrees on most random draws)."""
+    if NUMPY_BLAS is None:
+        raise UnsupportedEnv(f"numpy's BLAS library was not found among the loaded libraries: {_USE_ROBOSUITE}")
     rng = np.random.default_rng(0)
     for _ in range(draws):
         site_jacobian = rng.standard_normal((3, nv)) * 10.0 ** rng.uniform(-2, 2, (3, nv))
@@ -362,7 +365,7 @@ def _check_blas(nv: int, draws: int = 200) -> None:
         numpy_sums = (np.dot(site_jacobian, velocity), np.dot(inertia, force), np.dot(jacobian.T, wrench))
         compiled_sums = compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench)
         if not all(np.array_equal(a, b) for a, b in zip(numpy_sums, compiled_sums, strict=True)):
-            raise UnsupportedEnv("numba's BLAS and numpy's sum in different orders here: use robosuite's step")
+            raise UnsupportedEnv(f"compiled and numpy matrix-vector products differ here: {_USE_ROBOSUITE}")
 
 
 def _check_controller(part: str, controller) -> None:

@@ -16,6 +16,8 @@ from llvmlite import binding
 from numba import types
 from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 
+from evo_aor.sim.numpy_blas import numpy_dot
+
 # MuJoCo's own functions, called from the compiled substeps by name (the library its Python bindings loaded),
 # pointers passed as integers. Called this way MuJoCo's errors are not turned into Python exceptions: an
 # mjERROR in mj_step1/mj_step2 (none arises for a valid model short of memory exhaustion) ends the process.
@@ -72,17 +74,17 @@ def osc_torques(
             joint_vel[j] = qvel[dof]
             for k in range(dofs.size):
                 mass[j, k] = full_mass[dof, dofs[k]]
-        ref_vel_pos[:] = np.dot(jacp, qvel)
-        ref_vel_ori[:] = np.dot(jacr, qvel)
-    base_vel_pos, base_vel_ori = np.dot(centre_jacp, qvel), np.dot(centre_jacr, qvel)
+        ref_vel_pos[:] = numpy_dot(jacp, qvel)
+        ref_vel_ori[:] = numpy_dot(jacr, qvel)
+    base_vel_pos, base_vel_ori = numpy_dot(centre_jacp, qvel), numpy_dot(centre_jacr, qvel)
     ori_error = orientation_error(desired_ori, ref_ori)
     force, torque = np.empty(3), np.empty(3)
     for i in range(3):
         force[i] = (desired_pos[i] - ref_pos[i]) * kp[i] + -(ref_vel_pos[i] - base_vel_pos[i]) * kd[i]
         torque[i] = ori_error[i] * kp[3 + i] + -(ref_vel_ori[i] - base_vel_ori[i]) * kd[3 + i]
     _, lambda_pos, lambda_ori, nullspace = opspace_matrices(mass, J_full, J_pos, J_ori)
-    wrench = np.concatenate((np.dot(lambda_pos, force), np.dot(lambda_ori, torque)))
-    torques = np.dot(J_full.T, wrench)
+    wrench = np.concatenate((numpy_dot(lambda_pos, force), numpy_dot(lambda_ori, torque)))
+    torques = numpy_dot(J_full.T, wrench)
     posture = nullspace_torques(mass, nullspace, initial_joint, joint_pos, joint_vel)
     for i in range(dofs.size):
         command = (torques[i] + qfrc_bias[dofs[i]]) + posture[i]
@@ -96,4 +98,4 @@ def osc_torques(
 @numba.njit(cache=True)
 def compiled_products(site_jacobian, velocity, inertia, force, jacobian, wrench):
     """The matrix-vector products of the substep, taken as it takes them (for the lean step's BLAS check)."""
-    return np.dot(site_jacobian, velocity), np.dot(inertia, force), np.dot(jacobian.T, wrench)
+    return numpy_dot(site_jacobian, velocity), numpy_dot(inertia, force), numpy_dot(jacobian.T, wrench)
