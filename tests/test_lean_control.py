@@ -361,12 +361,12 @@ def test_compiled_products_sum_as_numpy_does(layout):
 # -- refusals -------------------------------------------------------------------------------------------------
 
 
-def test_a_controller_it_does_not_reproduce_is_refused():
+def _variable_impedance_lift():
     from evo_aor.sim._robosuite import load_composite_controller_config, robosuite
 
     config = load_composite_controller_config(robot="UR5e")
     config["body_parts"]["right"]["impedance_mode"] = "variable"
-    env = robosuite.make(
+    return robosuite.make(
         "Lift",
         robots="UR5e",
         controller_configs=config,
@@ -375,8 +375,23 @@ def test_a_controller_it_does_not_reproduce_is_refused():
         use_camera_obs=False,
         ignore_done=True,
     )
+
+
+def test_a_controller_it_does_not_reproduce_is_refused():
     with pytest.raises(UnsupportedEnv, match="fixed-impedance OSC_POSE"):
-        LeanStep(env, PROPRIOCEPTION)
+        LeanStep(_variable_impedance_lift(), PROPRIOCEPTION)
+
+
+def test_a_command_reports_an_env_it_cannot_step_leanly_in_one_line(capsys):
+    from evo_aor.cli import run_cli
+
+    def main(argv):
+        LeanStep(_variable_impedance_lift(), PROPRIOCEPTION)
+        return 0
+
+    assert run_cli(main, []) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == ["error: right: only fixed-impedance OSC_POSE deltas in the base frame are reproduced"]
 
 
 def test_unknown_physics_is_refused():
