@@ -1,0 +1,650 @@
+"""First attempt, written from the system prompt alone (no parent program, no episode feedback).
+
+Approach:
+- Vision: in the first agentview frames (steps 0-2) segment the brass lever by HSV colour,
+  back-project it with depth inside a world box around the door handle, and read off the lever's
+  free end (handle_pos), its direction in x-y (the door's yaw) and the hub (from the visible hub
+  stem, blended with a nominal lever length). The estimate is then locked (no more renders).
+- Controller: open the gripper, stand off in front of and above the lever with the hand pitched
+  about the lever axis (pointing down and towards the door, wrist leaning away from it) and the
+  fingers closing across the lever in the door-normal/vertical plane, move in along the pointing
+  axis and close on the lever a few cm in from its free end;
+  swing the grasp point down along an arc about the hub axis while tilting the hand with the
+  lever, until the handle is turned past the latch (~80 degrees); then pull the grasp point along
+  an arc about the door's estimated hinge (opening towards +y) to ~0.4 rad, hold, and end.
+  Missed grasps (gripper closes on nothing) are retried a couple of times.
+"""
+import math
+
+import numpy as np
+import cv2
+
+from evo_aor.vision import (
+    blob_points,
+    down_orientation,
+    finger_axis,
+    gripper_yaw,
+    hsv_mask,
+    orientation_action,
+    position_action,
+    quat_to_matrix,
+    rotation_vector,
+    wrap_angle,
+)
+
+STRATEGY = ("grasp the lever with the hand pitched about the lever axis (pointing down and towards "
+            "the door, wrist leaning away from it), swing it down about the hub past the latch and "
+            "pull the grasp along an arc about the hinge; if the pull stalls or loses the lever with "
+            "the door ajar, let go, re-detect the lever on the ajar door and re-grasp it at rest to "
+            "pull again")
+
+PARAMS = {
+    # vision
+    "h_min": (5.0, 0.0, 12.0),
+    "h_max": (25.0, 18.0, 29.0),
+    "s_min": (80.0, 40.0, 150.0),
+    "v_min": (75.0, 40.0, 120.0),
+    "lever_half_h": (0.016, 0.010, 0.022),
+    "lever_len": (0.12, 0.09, 0.16),
+    "hub_vision_weight": (0.5, 0.0, 1.0),
+    "yaw_trust": (1.0, 0.0, 1.0),
+    # grasp
+    "grasp_inset": (0.03, 0.01, 0.06),
+    "grasp_dy": (0.0, -0.015, 0.015),
+    "grasp_depth": (0.012, -0.01, 0.03),
+    "standoff": (0.10, 0.06, 0.15),
+    "hand_pitch": (0.70, 0.0, 1.2),
+    "approach_gain": (15.0, 5.0, 25.0),
+    "descend_gain": (15.0, 5.0, 25.0),
+    "descend_limit": (0.6, 0.2, 1.0),
+    "track_gain": (20.0, 8.0, 30.0),
+    "rot_gain": (0.8, 0.3, 1.5),
+    "preclose_steps": (0.0, 0.0, 4.0),
+    "close_steps": (14.0, 8.0, 25.0),
+    "miss_q": (0.48, 0.42, 0.51),
+    # handle turn
+    "turn_goal": (1.40, 1.20, 1.55),
+    "turn_rate": (0.05, 0.02, 0.10),
+    "turn_lead": (0.30, 0.10, 0.60),
+    "turn_follow": (1.0, 0.0, 1.0),
+    # door pull
+    "hinge_dx": (0.31, 0.27, 0.35),
+    "hinge_dy": (0.09, 0.06, 0.12),
+    "open_goal": (0.40, 0.32, 0.45),
+    "open_rate": (0.02, 0.008, 0.04),
+    "open_lead": (0.08, 0.03, 0.15),
+    "open_done": (0.34, 0.31, 0.40),
+    "hold_steps": (10.0, 5.0, 40.0),
+    # recovery: let go, re-detect the lever on the ajar door, re-grasp it at rest, pull again
+    "rel_out": (0.14, 0.08, 0.20),
+    "rel_up": (0.10, 0.04, 0.15),
+    "rel_wait": (14.0, 8.0, 24.0),
+    "regrasp_min": (0.06, 0.03, 0.12),
+    "regrasp_margin": (0.08, 0.0, 0.15),
+    "latch_free": (0.06, 0.0, 0.12),
+    "regrasp_depth": (0.005, 0.0, 0.01),
+}
+P = {name: spec[0] for name, spec in PARAMS.items()}
+
+NOMINAL_END = np.array([-0.14, -0.25, 1.075])
+MAX_RETRIES = 2
+MAX_REGRASPS = 2
+FRESH_FROM = 50
+FRESH_EVERY = 3
+ZHAT = np.array([0.0, 0.0, 1.0])
+
+
+def _rot_axis(axis, angle):
+    a = np.asarray(axis, dtype=float).reshape(3)
+    nrm = float(np.linalg.norm(a))
+    if nrm < 1e-9:
+        return np.eye(3)
+    a = a / nrm
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+class Vision:
+    def reset(self, camera):
+        self._camera = camera
+        self._samples = []
+        self._locked = None
+        self._fresh = None
+
+    def _detect(self, obs):
+        cam = obs.camera
+        if cam is None:
+            cam = self._camera
+        rgb = np.ascontiguousarray(obs.rgb)
+        depth = np.asarray(obs.depth, dtype=np.float32)
+        lower = (int(P["h_min"]), int(P["s_min"]), int(P["v_min"]))
+        upper = (int(P["h_max"]), 255, 250)
+        mask = np.asarray(hsv_mask(rgb, lower, upper), dtype=bool)
+        roi = np.zeros(mask.shape, dtype=bool)
+        roi[40:215, 0:125] = True
+        mask = np.logical_and(mask, roi)
+        if int(mask.sum()) < 15:
+            return None
+        pts = blob_points(cam, mask, depth,
+                          low=np.array([-0.34, -0.36, 1.00]),
+                          high=np.array([0.08, -0.16, 1.15]),
+                          min_points=15)
+        if pts is None:
+            return None
+        pts = np.asarray(pts, dtype=float).reshape(-1, 3)
+        if len(pts) < 15:
+            return None
+
+        end_x = float(np.percentile(pts[:, 0], 2.0))
+        outer = pts[pts[:, 0] < end_x + 0.06]
+        if len(outer) < 6:
+            return None
+        zt = float(np.percentile(outer[:, 2], 85.0))
+        top = outer[outer[:, 2] > zt - 0.008]
+        if len(top) < 3:
+            top = outer
+        y_lever = float(np.median(top[:, 1]))
+        z_lever = float(np.clip(zt - P["lever_half_h"], 1.055, 1.095))
+
+        psi = 0.0
+        y_end = y_lever
+        sel = ((pts[:, 0] < end_x + 0.085) & (np.abs(pts[:, 1] - y_lever) < 0.03)
+               & (pts[:, 2] > zt - 0.008))
+        lev = pts[sel]
+        if len(lev) >= 12 and float(np.ptp(lev[:, 0])) > 0.04:
+            slope, icpt = np.polyfit(lev[:, 0], lev[:, 1], 1)
+            psi = float(np.clip(math.atan(float(slope)), -0.15, 0.15)) * P["yaw_trust"]
+            ye = float(icpt + slope * end_x)
+            if abs(ye - y_lever) < 0.02:
+                y_end = ye
+
+        L = P["lever_len"]
+        stem = pts[(pts[:, 1] < y_lever - 0.03) & (pts[:, 0] > end_x + 0.06)]
+        if len(stem) >= 10:
+            hub_x = float(np.median(stem[:, 0])) - 0.004
+            Lv = (hub_x - end_x) / max(math.cos(psi), 0.9)
+            if 0.08 < Lv < 0.18:
+                w = P["hub_vision_weight"]
+                L = w * Lv + (1.0 - w) * L
+        end = np.array([end_x, y_end, z_lever])
+        if not np.all(np.isfinite(end)):
+            return None
+        return (end, psi, L)
+
+    def _fit(self, pts, psi):
+        # lever free end and yaw correction in a frame turned by psi (s along the lever, t across)
+        c, s = math.cos(psi), math.sin(psi)
+        sa = pts[:, 0] * c + pts[:, 1] * s
+        ta = -pts[:, 0] * s + pts[:, 1] * c
+        s_end = float(np.percentile(sa, 2.0))
+        outer = sa < s_end + 0.06
+        if int(outer.sum()) < 6:
+            return None
+        zt = float(np.percentile(pts[outer, 2], 85.0))
+        topm = outer & (pts[:, 2] > zt - 0.008)
+        if int(topm.sum()) < 3:
+            topm = outer
+        t_lev = float(np.median(ta[topm]))
+        t_end = t_lev
+        dpsi = None
+        sel = (sa < s_end + 0.085) & (np.abs(ta - t_lev) < 0.03) & (pts[:, 2] > zt - 0.008)
+        if int(sel.sum()) >= 12 and float(np.ptp(sa[sel])) > 0.04:
+            slope, icpt = np.polyfit(sa[sel], ta[sel], 1)
+            dpsi = math.atan(float(slope))
+            te = float(icpt + slope * s_end)
+            if abs(te - t_lev) < 0.02:
+                t_end = te
+        return s_end, t_end, zt, dpsi
+
+    def _detect_fresh(self, obs):
+        # the lever at rest on a door that may be ajar (turned by up to ~0.4 rad about the hinge)
+        cam = obs.camera
+        if cam is None:
+            cam = self._camera
+        rgb = np.ascontiguousarray(obs.rgb)
+        depth = np.asarray(obs.depth, dtype=np.float32)
+        lower = (int(P["h_min"]), int(P["s_min"]), int(P["v_min"]))
+        upper = (int(P["h_max"]), 255, 250)
+        mask = np.asarray(hsv_mask(rgb, lower, upper), dtype=bool)
+        roi = np.zeros(mask.shape, dtype=bool)
+        roi[30:225, 0:180] = True
+        mask = np.logical_and(mask, roi)
+        if int(mask.sum()) < 15:
+            return None
+        pts = blob_points(cam, mask, depth,
+                          low=np.array([-0.42, -0.40, 1.02]),
+                          high=np.array([0.12, -0.02, 1.14]),
+                          min_points=15)
+        if pts is None:
+            return None
+        pts = np.asarray(pts, dtype=float).reshape(-1, 3)
+        if len(pts) < 15:
+            return None
+        psi = float(self._locked[1])
+        for _ in range(3):
+            r = self._fit(pts, psi)
+            if r is None:
+                return None
+            if r[3] is None:
+                break
+            psi += float(np.clip(r[3], -0.25, 0.25))
+        r = self._fit(pts, psi)
+        if r is None:
+            return None
+        s_end, t_end, zt, _ = r
+        c, s = math.cos(psi), math.sin(psi)
+        end = np.array([s_end * c - t_end * s, s_end * s + t_end * c,
+                        float(np.clip(zt - P["lever_half_h"], 1.055, 1.095))])
+        if not (np.all(np.isfinite(end)) and math.isfinite(psi)):
+            return None
+        return end, psi
+
+    def _combine(self):
+        if not self._samples:
+            return (NOMINAL_END.copy(), 0.0, P["lever_len"], False)
+        ends = np.array([s[0] for s in self._samples])
+        psi = float(np.mean([s[1] for s in self._samples]))
+        L = float(np.mean([s[2] for s in self._samples]))
+        return (np.median(ends, axis=0), psi, L, True)
+
+    def __call__(self, obs):
+        step = int(obs.step)
+        if self._locked is None:
+            if step <= 2 or (not self._samples and step <= 4):
+                try:
+                    est = self._detect(obs)
+                except Exception:
+                    est = None
+                if est is not None:
+                    self._samples.append(est)
+            if (step >= 2 and self._samples) or step >= 4:
+                self._locked = self._combine()
+            current = self._combine() if self._locked is None else self._locked
+        else:
+            current = self._locked
+        if self._locked is not None and step >= FRESH_FROM and step % FRESH_EVERY == 0:
+            try:
+                fr = self._detect_fresh(obs)
+            except Exception:
+                fr = None
+            if fr is not None:
+                self._fresh = (fr[0], fr[1], step)
+        end, psi, L, det = current
+        if self._fresh is not None:
+            f_pos, f_yaw, f_step = self._fresh
+        else:
+            f_pos, f_yaw, f_step = np.zeros(3), 0.0, -1
+        return {
+            "handle_pos": np.array(end, dtype=float),
+            "handle_detected": bool(det),
+            "handle_yaw": float(psi),
+            "lever_len": float(L),
+            "eef_pos": np.asarray(obs.eef_pos, dtype=float),
+            "eef_quat": np.asarray(obs.eef_quat, dtype=float),
+            "gripper_qpos": np.asarray(obs.gripper_qpos, dtype=float),
+            "step": step,
+            "fresh_pos": np.array(f_pos, dtype=float),
+            "fresh_yaw": float(f_yaw),
+            "fresh_step": int(f_step),
+        }
+
+
+class Controller:
+    phase = "approach"
+
+    def reset(self):
+        self.phase = "approach"
+        self._t = 0
+        self._yaw_flip = None
+        self._retries = 0
+        self._extra_depth = 0.0
+        self._grip_hold = -1.0
+        self._phi_cmd = 0.0
+        self._phi_goal = P["turn_goal"]
+        self._phi_ok = 0
+        self._turn_tries = 0
+        self._lost_q = P["miss_q"]
+        self._pull_init = False
+        self._pull_start = None
+        self._pull_ang0 = 0.0
+        self._pull_R = None
+        self._theta_cmd = 0.0
+        self._best_theta = 0.0
+        self._best_t = 0
+        self._pulls = 0
+        self._rg = None
+        self._theta_off = 0.0
+        self._regrasps = 0
+        self._need_turn = True
+        self._step = 0
+        self._end0 = NOMINAL_END.copy()
+        self._psi0 = 0.0
+        self._rel_start = None
+        self._rel_R = np.eye(3)
+        self._rel_n = np.array([0.0, 1.0, 0.0])
+        self._rel_step = 0
+        self._rel_theta = 0.0
+        self._rel_samples = []
+        self._rel_last_fs = -1
+
+    def _go(self, name):
+        self.phase = name
+        self._t = 0
+
+    # ---------------------------------------------------------------- geometry
+    def _geometry(self, f, quat):
+        end0 = np.asarray(f["handle_pos"], dtype=float).reshape(3)
+        if not np.all(np.isfinite(end0)):
+            end0 = NOMINAL_END.copy()
+        psi0 = float(f.get("handle_yaw", 0.0))
+        L = float(f.get("lever_len", P["lever_len"]))
+        c0, s0 = math.cos(psi0), math.sin(psi0)
+        hx, hy = P["hinge_dx"], P["hinge_dy"]
+        # the hinge always comes from the first estimate (door shut)
+        self._H = np.array([end0[0] - (c0 * hx - s0 * hy), end0[1] - (s0 * hx + c0 * hy), end0[2]])
+        self._end0 = end0
+        self._psi0 = psi0
+        if self._rg is not None:
+            # re-grasp: the lever at rest on the ajar door
+            end = np.array(self._rg[0], dtype=float).reshape(3)
+            psi = float(self._rg[1])
+        else:
+            end = end0
+            psi = psi0
+        c, s = math.cos(psi), math.sin(psi)
+        self._u = np.array([c, s, 0.0])           # from free end towards hub
+        self._n = np.array([-s, c, 0.0])          # hub axis / door normal (+y)
+        self._hub = end + L * self._u
+        self._r = max(L - P["grasp_inset"], 0.06)
+        fa0 = np.asarray(finger_axis(0.0), dtype=float).reshape(-1)
+        a0 = math.atan2(float(fa0[1]), float(fa0[0]))
+        yaw_c = wrap_angle(math.atan2(self._n[1], self._n[0]) - a0)
+        if self._yaw_flip is None:
+            cur = gripper_yaw(quat)
+            d0 = abs(wrap_angle(yaw_c - cur))
+            d1 = abs(wrap_angle(yaw_c + math.pi - cur))
+            self._yaw_flip = 0 if d0 <= d1 else 1
+        yaw = wrap_angle(yaw_c + math.pi * self._yaw_flip)
+        Rd = np.asarray(down_orientation(yaw), dtype=float)
+        # the gripper's pointing axis in its own frame (world -z for the downward orientation)
+        self._a_local = Rd.T @ np.array([0.0, 0.0, -1.0])
+        # pitch the downward hand about the lever axis: it then points down and towards the door
+        # (-n), the wrist leans towards +y and the fingers close diagonally across the lever
+        self._R0 = _rot_axis(self._u, -P["hand_pitch"]) @ Rd
+        self._back = -(self._R0 @ self._a_local)   # from the grasp back out (up and towards +y)
+
+    def _depth(self):
+        return P["grasp_depth"] + self._extra_depth
+
+    def _lever_point(self, phi):
+        return (self._hub - self._r * math.cos(phi) * self._u
+                - self._r * math.sin(phi) * ZHAT + P["grasp_dy"] * self._n)
+
+    def _R_turn(self, phi):
+        return _rot_axis(self._n, -phi * P["turn_follow"]) @ self._R0
+
+    def _eef_target(self, phi):
+        R = self._R_turn(phi)
+        return self._lever_point(phi) + self._depth() * (R @ self._a_local), R
+
+    def _phi_act(self, eef, quat):
+        Rc = quat_to_matrix(quat)
+        g = eef - self._depth() * (Rc @ self._a_local) - P["grasp_dy"] * self._n
+        rel = g - self._hub
+        along = -float(rel @ self._u)
+        down = -float(rel[2])
+        return math.atan2(down, along)
+
+    def _theta(self, eef):
+        d = eef[:2] - self._H[:2]
+        return wrap_angle(math.atan2(d[1], d[0]) - self._pull_ang0) + self._theta_off
+
+    def _act(self, eef, quat, target, R, gain, grip, limit=1.0):
+        pos = np.asarray(position_action(eef, target, gain, limit), dtype=float).reshape(3)
+        rot = np.asarray(orientation_action(quat, R, P["rot_gain"], 1.0), dtype=float).reshape(3)
+        return [float(v) for v in pos] + [float(v) for v in rot] + [float(grip)]
+
+    def _retry(self):
+        self._retries += 1
+        self._extra_depth = min(self._extra_depth + 0.005, 0.015)
+        self._phi_cmd = 0.0
+        self._phi_ok = 0
+        self._grip_hold = -1.0
+        self._go("approach")
+
+    # ---------------------------------------------------------------- phases
+    def get_action(self, features):
+        f = features
+        eef = np.asarray(f["eef_pos"], dtype=float).reshape(3)
+        quat = np.asarray(f["eef_quat"], dtype=float).reshape(4)
+        q0 = float(np.asarray(f["gripper_qpos"], dtype=float).reshape(-1)[0])
+        self._step = int(f.get("step", 0))
+        self._geometry(f, quat)
+        self._t += 1
+        ph = self.phase
+        if ph == "approach":
+            return self._approach(eef, quat)
+        if ph == "descend":
+            return self._descend(eef, quat)
+        if ph == "close":
+            return self._close(eef, quat, q0)
+        if ph == "turn":
+            return self._turn(eef, quat, q0)
+        if ph == "pull":
+            return self._pull(eef, quat, q0)
+        if ph == "hold":
+            return self._hold(eef, quat)
+        if ph == "release":
+            return self._release(eef, quat, f)
+        return [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(self._grip_hold)]
+
+    def _approach(self, eef, quat):
+        grasp, R = self._eef_target(0.0)
+        pre = grasp + P["standoff"] * self._back
+        target = pre.copy()
+        rerr0 = float(np.linalg.norm(rotation_vector(R @ quat_to_matrix(quat).T)))
+        if rerr0 > 0.25:
+            # stay further out until the hand has turned into the grasp orientation
+            target = target + 0.05 * self._back
+        pc = int(round(P["preclose_steps"]))
+        if self._t <= 10 or pc <= 0:
+            grip = -1.0
+            self._grip_hold = -1.0
+        elif self._t <= 10 + pc:
+            grip = 1.0
+        else:
+            grip = 0.0
+            self._grip_hold = 0.0
+        act = self._act(eef, quat, target, R, P["approach_gain"], grip)
+        err = float(np.linalg.norm(eef - pre))
+        rerr = float(np.linalg.norm(rotation_vector(R @ quat_to_matrix(quat).T)))
+        if (self._t > 10 + max(pc, 0) and err < 0.015 and rerr < 0.12) or self._t > 150:
+            self._go("descend")
+        return act
+
+    def _descend(self, eef, quat):
+        grasp, R = self._eef_target(0.0)
+        e = eef - grasp
+        along = float(e @ self._back)
+        lat_err = float(np.linalg.norm(e - along * self._back))
+        target = grasp.copy()
+        if lat_err > 0.015:
+            # line up across the pointing axis before moving in onto the lever
+            target = grasp + max(along, 0.0) * self._back
+        act = self._act(eef, quat, target, R, P["descend_gain"], self._grip_hold,
+                        limit=P["descend_limit"])
+        err = float(np.linalg.norm(eef - grasp))
+        if err < 0.006 or (self._t > 40 and err < 0.015) or self._t > 90:
+            self._go("close")
+        return act
+
+    def _close(self, eef, quat, q0):
+        grasp, R = self._eef_target(0.0)
+        act = self._act(eef, quat, grasp, R, P["track_gain"], 1.0)
+        if self._t >= int(round(P["close_steps"])):
+            if q0 > P["miss_q"] and self._retries < MAX_RETRIES:
+                self._retry()
+            else:
+                self._lost_q = max(P["miss_q"], q0 + 0.04)
+                self._phi_cmd = 0.0
+                self._phi_ok = 0
+                if self._rg is not None and not self._need_turn:
+                    # the door is already ajar past the latch: pull the lever at rest directly
+                    self._pull_init = False
+                    self._go("pull")
+                else:
+                    self._go("turn")
+        return act
+
+    def _turn(self, eef, quat, q0):
+        phi_act = self._phi_act(eef, quat)
+        goal = self._phi_goal
+        self._phi_cmd = min(self._phi_cmd + P["turn_rate"], goal,
+                            max(phi_act, 0.0) + P["turn_lead"])
+        target, R = self._eef_target(self._phi_cmd)
+        act = self._act(eef, quat, target, R, P["track_gain"], 1.0)
+        if self._t > 6 and q0 > self._lost_q and self._retries < MAX_RETRIES:
+            self._retry()
+            return act
+        if phi_act >= goal - 0.10:
+            self._phi_ok += 1
+        else:
+            self._phi_ok = 0
+        if self._phi_ok >= 3 or self._t > goal / max(P["turn_rate"], 1e-3) + 40:
+            self._go("pull")
+        return act
+
+    def _pull(self, eef, quat, q0):
+        if not self._pull_init:
+            self._pull_init = True
+            self._pull_start = eef.copy()
+            d = eef[:2] - self._H[:2]
+            self._pull_ang0 = math.atan2(d[1], d[0])
+            self._pull_R = self._R_turn(self._phi_cmd)
+            self._theta_cmd = self._theta_off
+        if self._t == 1:
+            self._best_theta = self._theta(eef)
+            self._best_t = 1
+            self._pulls += 1
+        theta = self._theta(eef)
+        goal = P["open_goal"] + (P["regrasp_margin"] if self._regrasps > 0 else 0.0)
+        self._theta_cmd = min(self._theta_cmd + P["open_rate"], goal,
+                              max(theta, 0.0) + P["open_lead"])
+        act = self._hold_action(eef, quat)
+        if theta > self._best_theta + 0.005:
+            self._best_theta = theta
+            self._best_t = self._t
+        can_rg = self._regrasps < MAX_REGRASPS and theta >= P["regrasp_min"]
+        if theta >= goal - 0.02:
+            self._go("hold")
+        elif q0 > self._lost_q + 0.02 and self._t > 3:
+            if can_rg:
+                self._start_release(eef, quat, theta)
+            else:
+                self._go("hold")
+        elif self._t - self._best_t > 25 or self._t > 160:
+            if theta < 0.05 and self._turn_tries < 2 and self._regrasps == 0:
+                # door did not move: the latch is probably still engaged, turn further
+                self._turn_tries += 1
+                self._phi_goal = min(self._phi_goal + 0.1, 1.57)
+                self._phi_ok = 0
+                self._pull_init = False
+                self._go("turn")
+            elif can_rg:
+                # door ajar but the pull is dead: let go and re-grasp the lever at rest
+                self._start_release(eef, quat, theta)
+            else:
+                self._go("hold")
+        return act
+
+    def _hold_action(self, eef, quat):
+        Rz = _rot_axis(ZHAT, self._theta_cmd - self._theta_off)
+        target = self._H + Rz @ (self._pull_start - self._H)
+        target[2] = self._pull_start[2]
+        R = Rz @ self._pull_R
+        return self._act(eef, quat, target, R, P["track_gain"], 1.0)
+
+    def _hold(self, eef, quat):
+        if self._pull_start is None:
+            return [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+        act = self._hold_action(eef, quat)
+        theta = self._theta(eef)
+        if self._t >= int(round(P["hold_steps"])):
+            if theta >= P["open_done"] and self._regrasps == 0:
+                self.phase = "done"
+            elif self._pulls < 3:
+                self._go("pull")
+        return act
+
+    # ---------------------------------------------------------------- recovery
+    def _start_release(self, eef, quat, theta):
+        self._regrasps += 1
+        self._rel_start = eef.copy()
+        self._rel_R = quat_to_matrix(quat)
+        self._rel_n = _rot_axis(ZHAT, theta - self._theta_off) @ self._n
+        self._rel_step = self._step
+        self._rel_theta = float(theta)
+        self._rel_samples = []
+        self._rel_last_fs = -1
+        self._go("release")
+
+    def _release(self, eef, quat, f):
+        # open, back straight out from the door, then up, while the lever is re-detected
+        t = self._t
+        target = self._rel_start.copy()
+        if t > 4:
+            target = target + P["rel_out"] * self._rel_n
+        if t > 14:
+            target = target + P["rel_up"] * ZHAT
+        act = self._act(eef, quat, target, self._rel_R, P["approach_gain"], -1.0, limit=0.8)
+        fs = int(f.get("fresh_step", -1))
+        if fs != self._rel_last_fs and fs >= self._rel_step + int(round(P["rel_wait"])):
+            self._rel_last_fs = fs
+            geo = self._fresh_geometry(f)
+            if geo is not None:
+                self._rel_samples.append(geo)
+        if (t >= 22 and len(self._rel_samples) >= 2) or t >= 45:
+            self._begin_regrasp()
+        return act
+
+    def _fresh_geometry(self, f):
+        end = np.asarray(f.get("fresh_pos", np.zeros(3)), dtype=float).reshape(3)
+        psi = float(f.get("fresh_yaw", 0.0))
+        if not (np.all(np.isfinite(end)) and math.isfinite(psi)):
+            return None
+        d0 = self._end0[:2] - self._H[:2]
+        d1 = end[:2] - self._H[:2]
+        r0 = float(np.linalg.norm(d0))
+        r1 = float(np.linalg.norm(d1))
+        if abs(r1 - r0) > 0.04 or abs(float(end[2]) - float(self._end0[2])) > 0.03:
+            return None
+        th_v = float(wrap_angle(math.atan2(d1[1], d1[0]) - math.atan2(d0[1], d0[0])))
+        th_p = float(wrap_angle(psi - self._psi0))
+        if abs(th_v - th_p) > 0.15:
+            return None
+        th = 0.5 * (th_v + th_p)
+        if th < -0.05 or th > 0.5:
+            return None
+        return end, th
+
+    def _begin_regrasp(self):
+        if self._rel_samples:
+            end = np.median(np.array([g[0] for g in self._rel_samples]), axis=0)
+            th = float(np.median([g[1] for g in self._rel_samples]))
+        else:
+            # no trusted view of the lever: rotate the first estimate by the door angle so far
+            th = float(np.clip(self._rel_theta - 0.03, 0.0, 0.4))
+            end = self._H + _rot_axis(ZHAT, th) @ (self._end0 - self._H)
+            end[2] = self._end0[2]
+        th = max(th, 0.0)
+        self._rg = (np.array(end, dtype=float), float(self._psi0 + th))
+        self._theta_off = th
+        self._need_turn = th < P["latch_free"]
+        self._extra_depth = min(self._extra_depth + P["regrasp_depth"], 0.015)
+        self._retries = MAX_RETRIES - 1
+        self._phi_cmd = 0.0
+        self._phi_ok = 0
+        self._pull_init = False
+        self._pulls = 0
+        self._grip_hold = -1.0
+        self._go("approach")
