@@ -204,6 +204,7 @@ def test_a_run_failing_before_its_first_evaluation_leaves_no_run_directory(tmp_p
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_proposals_failing_for_one_reason_stop_the_run_with_exit_1(tmp_path):
     server = MessagesServer().start()
     server.fallback = Scripted(fault="server_error", retry_after=0)
@@ -223,6 +224,7 @@ def test_proposals_failing_for_one_reason_stop_the_run_with_exit_1(tmp_path):
     assert 3 <= (run.events["kind"] == "dropped").sum() <= 4 and 3 <= len(run.calls) <= 4
 
 
+@pytest.mark.slow
 def test_calls_never_overshoot_their_limit_with_proposals_in_flight(api, tmp_path):
     api.latency_s = 0.5
     out = tmp_path / "run"

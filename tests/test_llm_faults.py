@@ -22,6 +22,7 @@ def server(monkeypatch):
     server.stop()
 
 
+@pytest.mark.slow
 def test_endless_bad_replies_back_off_and_three_in_a_row_stop_the_run(server, tmp_path):
     server.fallback = Scripted(fault="server_error", retry_after=0)
     config = llm_config(tmp_path, budget=10, max_llm_calls=8, llm_backoff_s=0.3, failure_episodes=0)

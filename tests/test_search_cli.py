@@ -88,6 +88,7 @@ def evaluations(run):
         return []
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume_loses_and_duplicates_nothing(tmp_path, capsys):
     config = tmp_path / "small.toml"
     config.write_text(SMALL_TOML)
@@ -159,6 +160,7 @@ def test_a_corrupt_or_foreign_run_directory_is_refused_untouched(tmp_path, capsy
     fails_cleanly(["--resume", str(foreign)], capsys, "cannot read config")
 
 
+@pytest.mark.slow
 def test_a_search_writes_nothing_outside_its_run_directory(tmp_path):
     work, temp = tmp_path / "work", tmp_path / "tmp"
     work.mkdir()

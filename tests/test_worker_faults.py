@@ -22,6 +22,7 @@ def test_each_worker_runs_under_its_memory_cap():
     assert line.split()[3] == str(6144 * 1024 * 1024)
 
 
+@pytest.mark.slow
 def test_a_hung_worker_is_killed_replaced_and_its_episode_fails_as_timeout(tmp_path):
     assert_hung_worker_handled(*search_with_a_fault(tmp_path / "run", signal.SIGSTOP))
 
