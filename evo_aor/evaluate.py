@@ -30,6 +30,7 @@ from evo_aor.seeds import parse_seeds
 from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
 from evo_aor.sim.tasks import TASKS, get_task
+from evo_aor.sim.tasks.base import physics_note
 from evo_aor.workers.pool import Backend, EpisodeJob, frames_path, run_jobs
 
 POLICY_FAILURES = ("rejected", "crash", "timeout", "protocol")
@@ -180,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.physics not in PHYSICS:
         raise UsageError(f"unknown physics {args.physics!r} (known: {', '.join(PHYSICS)})")
     task = get_task(args.task).name
+    if note := physics_note(get_task(task), args.physics):
+        print(note, file=sys.stderr)
     seeds = parse_seeds(args.seeds)
     try:
         weaker = parse_layers(args.allow_weaker_sandbox)

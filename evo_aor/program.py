@@ -1,6 +1,6 @@
 """A policy program: one Python file holding a vision pipeline, a feature dict and a controller.
 
-PROGRAM FORMAT (quoted by the prompts, $action and $gripper filled in from ACTIONS; keep it true)
+PROGRAM FORMAT (quoted by the prompts, $action and $gripper filled in by action_format; keep it true)
 
     STRATEGY = "top-down place, release 1 cm above cubeB"      # one sentence naming the approach
     PARAMS = {                                                 # name: (value, low, high)
@@ -58,6 +58,16 @@ ACTIONS: dict[bool, dict[str, str]] = {
         "gripper": "No gripper number: a tool is fixed to the arm.",
     },
 }
+
+
+def action_format(arms: int, has_gripper: bool) -> dict[str, str]:
+    """The format's $action and $gripper for a task: ACTIONS, with one arm's numbers per arm on two-arm tasks."""
+    words = dict(ACTIONS[has_gripper])
+    if arms > 1:
+        size = int(words["action"].split()[0])
+        words["action"] = f"{arms * size} numbers: {arms} arms' actions, arm 0's first, each {words['action']}"
+        words["gripper"] += f" `obs.arms[i]` holds arm i's eef_pos, eef_quat and gripper_qpos ({arms} arms)."
+    return words
 
 
 @dataclass(frozen=True)

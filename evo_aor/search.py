@@ -197,6 +197,7 @@ def config_from_args(args: argparse.Namespace) -> SearchConfig:
 
 def main(argv: list[str] | None = None) -> int:
     from evo_aor.sim.tasks import TASKS, get_task  # the simulator, once run_cli holds the secrets
+    from evo_aor.sim.tasks.base import physics_note
 
     args = _parser().parse_args(argv)
     if args.resume:
@@ -222,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.task:
             raise UsageError(f"give a task ({', '.join(TASKS)}) or --resume RUN_DIR")
         config = config_from_args(args)
+    if note := physics_note(get_task(config.task), config.physics):
+        print(note, file=sys.stderr)
     summary = run(config, out=args.out, resume=args.resume, quiet=args.quiet)
     if summary.failed:
         print(f"error: {summary.failed}", file=sys.stderr)

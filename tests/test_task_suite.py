@@ -139,7 +139,9 @@ def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
     assert 0.004 < facts.first_step_m < facts.steady_step_m < 0.02
     assert "$action" not in text and "$gripper" not in text and spec.hand in text
     assert f"`get_action` returns {spec.action_size} numbers" in text
-    assert f"# {spec.action_size} numbers: dx dy dz" in text
+    one_arm = f"{spec.arm_action_size} numbers: dx dy dz"
+    assert f"# {spec.action_size} numbers: {'' if spec.arms == 1 else '2 arms'}" in text and one_arm in text
+    assert ("`obs.arms` holds the 2 arms" in text) == (spec.arms == 2)
     assert ("+1 closes" in text) == spec.has_gripper
     assert ("No gripper number" in text) == (not spec.has_gripper)
 

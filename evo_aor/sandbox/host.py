@@ -24,7 +24,7 @@ from evo_aor.sandbox import protocol
 from evo_aor.sandbox.jail import JailLimits, apply_jail, die_with_parent
 from evo_aor.sandbox.restricted import PrintSink, close_library_hatches, load_program
 from evo_aor.sim.camera import Camera
-from evo_aor.sim.observation import Observation
+from evo_aor.sim.observation import ARM_FIELDS, Arm, Observation
 
 MAX_FEATURE_CHARS = 8_000
 MAX_TRACEBACK_CHARS = 4_000
@@ -100,14 +100,16 @@ class _Episode:
         return rgb, depth
 
     def step(self, message: dict) -> dict:
+        arms = _arms(message)
         obs = Observation(
             step=int(message["step"]),
             dt=self.dt,
-            eef_pos=np.asarray(message["eef_pos"], dtype=float),
-            eef_quat=np.asarray(message["eef_quat"], dtype=float),
-            gripper_qpos=np.asarray(message["gripper_qpos"], dtype=float),
+            eef_pos=arms[0].eef_pos,
+            eef_quat=arms[0].eef_quat,
+            gripper_qpos=arms[0].gripper_qpos,
             camera=Camera.from_dict(self.init["camera"]),  # a fresh copy: a program edits only its own
             fetch_frame=self.fetch_frame,
+            arms=arms,
         )
         self.frame_wait = 0.0
         started = time.perf_counter()
@@ -128,6 +130,15 @@ class _Episode:
         reply["policy_ms"] = 1000.0 * (time.perf_counter() - started - self.frame_wait)
         reply["features"] = _jsonable_features(features)
         return reply
+
+
+def _arms(message: dict) -> tuple[Arm, ...]:
+    """Each arm's proprioception from a step message: arm 0's under its own names, arm i's as `arm<i>_...`."""
+    arms, prefix = [], ""
+    while f"{prefix}eef_pos" in message:
+        arms.append(Arm(*(np.asarray(message[prefix + name], dtype=float) for name in ARM_FIELDS)))
+        prefix = f"arm{len(arms)}_"
+    return tuple(arms)
 
 
 def _phase_of(controller) -> str:

@@ -89,7 +89,7 @@ class _EpisodeRunner:
         self._frame_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._eef_path: list[np.ndarray] = []
         self._policy_ms: list[float] = []
-        self._gripper_command = -1.0  # open, until the policy says otherwise
+        self._gripper_commands = np.full(len(task.gripper_indices), -1.0)  # open, until the policy says otherwise
         self._physics_s = 0.0
         self._policy_wall_s = 0.0  # in policy.step, renders excluded
         self._render_s = 0.0
@@ -207,8 +207,7 @@ class _EpisodeRunner:
                 outcome.first_exception = reply.error
                 outcome.first_traceback = reply.traceback
             action = np.zeros(self.task.action_size)
-            if self.task.has_gripper:
-                action[6] = self._gripper_command  # a safe stop must not drop what it holds
+            action[list(self.task.gripper_indices)] = self._gripper_commands  # a safe stop must not drop what it holds
             return action
         action = reply.action.copy()
         finite = np.isfinite(action)
@@ -218,8 +217,7 @@ class _EpisodeRunner:
         clipped = np.clip(action, self.sim.action_low, self.sim.action_high)
         if not np.array_equal(clipped, action):
             outcome.clamped_actions += 1
-        if self.task.has_gripper:
-            self._gripper_command = float(clipped[6])
+        self._gripper_commands = clipped[list(self.task.gripper_indices)]
         return clipped
 
     def _record_phase(self, step: int, reply, state: SimState) -> None:

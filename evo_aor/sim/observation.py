@@ -8,16 +8,31 @@ top-down (OpenCV convention): rgb is uint8 HxWx3, depth is float32 HxW metric z-
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from evo_aor.sim.camera import Camera
 
 Frame = tuple[np.ndarray, np.ndarray]
+ARM_FIELDS = ("eef_pos", "eef_quat", "gripper_qpos")  # an arm's proprioception, as `Arm` holds it
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One arm's proprioception: its end effector (world metres, orientation x, y, z, w in the world
+    frame) and its gripper's joint positions (empty where a tool is fixed to the arm)."""
+
+    eef_pos: np.ndarray
+    eef_quat: np.ndarray
+    gripper_qpos: np.ndarray
 
 
 class Observation:
-    """Proprioception and the agentview camera at control step `step` (period `dt` seconds)."""
+    """Proprioception and the agentview camera at control step `step` (period `dt` seconds).
+
+    `eef_pos`, `eef_quat` and `gripper_qpos` are arm 0's; `arms` holds every arm (one for single-arm
+    tasks, two for two-arm tasks), arm 0 first."""
 
     def __init__(
         self,
@@ -28,6 +43,7 @@ class Observation:
         gripper_qpos: np.ndarray,
         camera: Camera,
         fetch_frame: Callable[[], Frame],
+        arms: tuple[Arm, ...] = (),
     ):
         self.step = step
         self.dt = dt
@@ -36,6 +52,7 @@ class Observation:
         # Robotiq 85 joint positions (6 values); qpos[0] is about -0.03 open, 0.45 holding a 4 cm
         # cube and 0.52 closed on nothing.
         self.gripper_qpos = gripper_qpos
+        self.arms = arms or (Arm(eef_pos, eef_quat, gripper_qpos),)
         self.camera = camera
         self._fetch_frame = fetch_frame
         self._frame: Frame | None = None

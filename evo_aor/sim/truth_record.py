@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from evo_aor.sim.tasks import SimState, Task
+from evo_aor.sim.tasks.base import ArmState
 
 
 class TruthRecord:
@@ -26,6 +27,7 @@ class TruthRecord:
         self.max_displacement = dict.fromkeys(task.watched_objects, 0.0)
         self.best_staged = initial.staged_reward
         self.min_dist = float("inf")
+        self.arm_records = [_ArmRecord(arm) for arm in initial.arms] if task.arms > 1 else []
 
     def update(self, step: int, state: SimState) -> list[str]:
         """Take in the state after `step`; the events it shows, in order: "touch" (a first touch of an
@@ -61,6 +63,8 @@ class TruthRecord:
             self.max_displacement[name] = max(self.max_displacement[name], float(np.linalg.norm(moved)))
         self.best_staged = max(self.best_staged, state.staged_reward)
         self.min_dist = min(self.min_dist, state.reach_distance)
+        for record, arm in zip(self.arm_records, state.arms[: len(self.arm_records)], strict=True):
+            record.update(arm)
         self.final = state
         return events
 
@@ -77,6 +81,33 @@ class TruthRecord:
             "watched_displacement_m": {k: round(v, 4) for k, v in self.max_displacement.items()},  # x-y
             "final_object_positions": rounded_positions(self.final.object_positions),
             "final_grasped": self.final.holding,
+            **({"arms": [record.diagnostics() for record in self.arm_records]} if self.arm_records else {}),
+        }
+
+
+class _ArmRecord:
+    """One arm's share of a two-arm episode: what its hand touched and held, how close it came, its progress."""
+
+    def __init__(self, initial: ArmState):
+        self.contact_steps = dict.fromkeys(initial.finger_contacts, 0)
+        self.grasp_steps = dict.fromkeys(initial.grasped, 0)
+        self.min_dist = float("inf")
+        self.best_progress = initial.progress
+
+    def update(self, arm: ArmState) -> None:
+        for name, touching in arm.finger_contacts.items():
+            self.contact_steps[name] += touching
+        for name, grasped in arm.grasped.items():
+            self.grasp_steps[name] += grasped
+        self.min_dist = min(self.min_dist, arm.reach_distance)
+        self.best_progress = max(self.best_progress, arm.progress)
+
+    def diagnostics(self) -> dict:
+        return {
+            "finger_contact_steps": self.contact_steps,
+            "grasp_steps_by_object": self.grasp_steps,
+            "min_reach_distance_m": round(self.min_dist, 4),
+            "best_progress": round(self.best_progress, 4),
         }
 
 

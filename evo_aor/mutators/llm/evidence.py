@@ -182,9 +182,18 @@ def _contact_lines(d: dict) -> list[str]:
         f"(first at {d['first_grasp_step']}), grasp lost {d['grasp_losses']} times, "
         f"max lift {_cm(d['max_lift_m'])}"
     ]
-    return lines + [
-        f"- {name} was displaced by up to {_cm(moved)}" for name, moved in _watched_displacements(d).items()
-    ]
+    lines += [f"- {name} was displaced by up to {_cm(moved)}" for name, moved in _watched_displacements(d).items()]
+    return lines + [_arm_line(arm, record) for arm, record in enumerate(d.get("arms", []))]
+
+
+def _arm_line(arm: int, record: dict) -> str:
+    """One arm's share of a two-arm episode."""
+    touched = ", ".join(f"{k} {v}" for k, v in record["finger_contact_steps"].items() if v) or "nothing"
+    held = ", ".join(f"{k} {v}" for k, v in record["grasp_steps_by_object"].items() if v) or "nothing"
+    return (
+        f"- arm {arm}: hand touched {touched} (steps); held {held} (steps); closest to where it must act "
+        f"{_cm(record['min_reach_distance_m'])}; best progress {record['best_progress']:.2f}"
+    )
 
 
 def _perception_lines(outcome: EpisodeOutcome) -> list[str]:

@@ -38,7 +38,8 @@ class Prompts:
         return self.render(
             "system",
             task_title=task.name,
-            hand=task.hand,
+            robot=robot_text(task),
+            arms_text=arms_text(task),
             success_text=task.success_text,
             horizon=run.horizon,
             success_hold_steps=run.success_hold_steps,
@@ -87,15 +88,42 @@ def vision_helpers() -> str:
 
 def program_format(task: Task) -> str:
     """The PROGRAM FORMAT section of evo_aor/program.py's docstring, the format's single source, with
-    the task's action (with or without a gripper) filled in."""
+    the task's action (arms, with or without a gripper) filled in."""
     doc = program_module.__doc__ or ""
     start = doc.index("PROGRAM FORMAT")
     section = doc[start:].split("\n", 1)[1].strip("\n")
-    return string.Template(section).substitute(program_module.ACTIONS[task.has_gripper])
+    return string.Template(section).substitute(program_module.action_format(task.arms, task.has_gripper))
+
+
+def robot_text(task: Task) -> str:
+    """The system prompt's robot: one UR5e, or two facing each other."""
+    if task.arms == 1:
+        return f"UR5e arm with {task.hand}"
+    return f"{task.arms} UR5e arms, each with {task.hand}, facing each other"
+
+
+def arms_text(task: Task) -> str:
+    """What the system prompt adds to the policy's observation on a two-arm task."""
+    if task.arms == 1:
+        return ""
+    return (
+        f"; `obs.arms` holds the {task.arms} arms in order (arm 0 first), each with `eef_pos`, `eef_quat` "
+        "(world frame) and `gripper_qpos`: `obs.eef_pos`, `obs.eef_quat` and `obs.gripper_qpos` are arm 0's"
+    )
 
 
 def action_text(task: Task) -> str:
     """What follows the rotation in the system prompt's description of an action."""
+    arms = (
+        f"; on this {task.arms}-arm task that is one arm's {task.arm_action_size} numbers, then the next arm's, arm 0 "
+        "first, every arm's in the world frame"
+        if task.arms > 1
+        else ""
+    )
+    return arms + _hand_text(task)
+
+
+def _hand_text(task: Task) -> str:
     if task.has_gripper:
         return (
             ", then the gripper (+1 closes, -1 opens; closing takes about 10-15 steps). NaN or inf become 0; an "

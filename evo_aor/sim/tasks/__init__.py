@@ -12,11 +12,28 @@ from evo_aor.sim.tasks.pick_place import PickPlace
 from evo_aor.sim.tasks.pick_place_can import PickPlaceCan
 from evo_aor.sim.tasks.stack import Stack
 from evo_aor.sim.tasks.tool_hang import ToolHang
+from evo_aor.sim.tasks.two_arm_handover import TwoArmHandover
+from evo_aor.sim.tasks.two_arm_lift import TwoArmLift
+from evo_aor.sim.tasks.two_arm_peg_in_hole import TwoArmPegInHole
 from evo_aor.sim.tasks.wipe import Wipe
 
-# The paper's three tasks, then the rest of robosuite's single-arm manipulation suite.
+# The paper's three tasks, the rest of robosuite's single-arm manipulation suite, then its two-arm tasks.
 TASKS: dict[str, type[Task]] = {
-    cls.name: cls for cls in (Lift, PickPlaceCan, Stack, Door, NutSquare, NutRound, PickPlace, Wipe, ToolHang)
+    cls.name: cls
+    for cls in (
+        Lift,
+        PickPlaceCan,
+        Stack,
+        Door,
+        NutSquare,
+        NutRound,
+        PickPlace,
+        Wipe,
+        ToolHang,
+        TwoArmLift,
+        TwoArmHandover,
+        TwoArmPegInHole,
+    )
 }
 
 

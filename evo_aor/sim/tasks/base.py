@@ -8,6 +8,11 @@ Nothing a Task reads ever reaches a policy; policies see only proprioception and
 `Simulation` is the env a worker process keeps for a task: built once (hard_reset=False, no robosuite
 renderer), reset bit-identically from a seed, rendered lazily through `FrameRenderer`, stepped by the
 lean control step (`evo_aor.sim.lean_control`, the default) or by robosuite's own `env.step`.
+
+Two-arm tasks (robosuite's TwoArm envs, two UR5e in robosuite's default "opposed" placement) keep the
+single-arm conventions for every arm: a policy's actions and `eef_quat` are in the world frame, and the
+Simulation turns them into each robot's base frame, where robosuite's OSC reads them. The lean step
+drives one robot, so two-arm tasks always run robosuite's own `env.step`.
 """
 
 from __future__ import annotations
@@ -21,9 +26,10 @@ from typing import ClassVar
 import numpy as np
 
 from evo_aor.config import PHYSICS
-from evo_aor.sim._robosuite import load_composite_controller_config, robosuite
+from evo_aor.sim._robosuite import load_composite_controller_config, mat2quat, quat2mat, robosuite
 from evo_aor.sim.camera import Camera
 from evo_aor.sim.lean_control import LeanStep
+from evo_aor.sim.observation import ARM_FIELDS
 from evo_aor.sim.rendering import FrameRenderer, FreeView
 
 AGENT_CAMERA = "agentview"
@@ -51,18 +57,31 @@ class Task(ABC):
     success_text: ClassVar[str]  # one sentence for prompts and README
     release_required: ClassVar[bool] = True  # success needs the gripper to let go (not for Lift)
     has_gripper: ClassVar[bool] = True  # False: a tool is fixed to the arm and the action has no gripper number
+    arms: ClassVar[int] = 1  # robots in the env; two-arm tasks concatenate one action per arm
+    # Two-arm tasks: the reach points each arm works on, for per-arm reach and progress (default: all).
+    arm_objects: ClassVar[tuple[tuple[str, ...], ...]] = ()
     hand: ClassVar[str] = "a parallel gripper (Robotiq 2F-85)"  # what is on the arm, for the prompt
     prompt_notes: ClassVar[str] = ""  # task facts for the system prompt (see the class docstring)
     env_kwargs: ClassVar[dict] = {}
 
     @property
-    def action_size(self) -> int:
-        """Numbers in an action: dx dy dz, an axis-angle rotation, and the gripper if there is one."""
+    def arm_action_size(self) -> int:
+        """Numbers in one arm's action: dx dy dz, an axis-angle rotation, and the gripper if there is one."""
         return 7 if self.has_gripper else 6
 
+    @property
+    def action_size(self) -> int:
+        """Numbers in an action: one arm's action per arm, arm 0's first."""
+        return self.arms * self.arm_action_size
+
+    @property
+    def gripper_indices(self) -> tuple[int, ...]:
+        """Where the gripper numbers sit in an action (none without a gripper)."""
+        return tuple(arm * self.arm_action_size + 6 for arm in range(self.arms)) if self.has_gripper else ()
+
     def make_env(self):
-        """The robosuite env: UR5e, default OSC_POSE delta controller, no robosuite cameras."""
-        return make_robosuite_env(self.robosuite_env, **self.env_kwargs)
+        """The robosuite env: UR5e (one per arm), default OSC_POSE delta controller, no robosuite cameras."""
+        return make_robosuite_env(self.robosuite_env, robots=self.arms, **self.env_kwargs)
 
     @abstractmethod
     def object_bodies(self, env) -> dict[str, int]:
@@ -80,6 +99,19 @@ class Task(ABC):
         """Where the hand must get to: by default the grasp objects (all objects if there are none)."""
         positions = self.object_positions(env)
         return {name: positions[name] for name in self.grasp_objects or self.objects}
+
+    def arm_reach_distance(self, env, arm: int, eef: np.ndarray) -> float:
+        """How far arm `arm`'s end effector is from where it must act: the nearest of its reach points."""
+        points = self.reach_points(env)
+        names = self.arm_objects[arm] if self.arm_objects else tuple(points)
+        return min((float(np.linalg.norm(eef - np.asarray(points[n]))) for n in names), default=float("inf"))
+
+    def hand_geoms(self, env, arm: int) -> list[str]:
+        """The geoms of arm `arm`'s hand that touch things: its fingers, or a fixed tool's own geoms."""
+        gripper = env.robots[arm].gripper["right"]
+        if not self.has_gripper:
+            return list(gripper.contact_geoms)
+        return list(gripper.important_geoms["left_finger"]) + list(gripper.important_geoms["right_finger"])
 
     @abstractmethod
     def object_contact_geoms(self, env) -> dict[str, list[str]]:
@@ -102,11 +134,28 @@ class Task(ABC):
         return FreeView(SIDE_CAMERA, tuple(float(v) for v in centre), distance=0.75, azimuth=90.0, elevation=-12.0)
 
 
-def make_robosuite_env(env_name: str, **env_kwargs):
-    """A robosuite env as every task builds it: UR5e, default OSC_POSE delta controller, no robosuite cameras."""
+def physics_for(task: Task, physics: str) -> str:
+    """The control step `task`'s episodes run when `physics` is asked for: the lean step drives one robot,
+    so a two-arm task runs robosuite's own step."""
+    return physics if task.arms == 1 else "robosuite"
+
+
+def physics_note(task: Task, physics: str) -> str | None:
+    """A line for the user where `task` cannot run the control step asked for."""
+    if physics_for(task, physics) == physics:
+        return None
+    return (
+        f"note: {task.name} has {task.arms} arms and the lean step drives one robot: "
+        "its episodes run robosuite's env.step"
+    )
+
+
+def make_robosuite_env(env_name: str, robots: int = 1, **env_kwargs):
+    """A robosuite env as every task builds it: UR5e (`robots` of them), default OSC_POSE delta controller,
+    no robosuite cameras."""
     return robosuite.make(
         env_name,
-        robots="UR5e",
+        robots="UR5e" if robots == 1 else ["UR5e"] * robots,
         controller_configs=load_composite_controller_config(robot="UR5e"),
         has_renderer=False,
         has_offscreen_renderer=False,
@@ -123,18 +172,30 @@ def make_robosuite_env(env_name: str, **env_kwargs):
 
 
 @dataclass(frozen=True)
+class ArmState:
+    """One arm's part of the simulator's truth after a step."""
+
+    eef_pos: np.ndarray
+    reach_distance: float  # to the nearest of this arm's reach points, metres
+    finger_contacts: dict[str, bool]  # this arm's hand touching each thing
+    grasped: dict[str, bool]  # this arm's gripper holding each grasp object
+    progress: float  # in [0, 1]: reach (1 - tanh(10 d)), then holding one of the grasp objects
+
+
+@dataclass(frozen=True)
 class SimState:
     """The simulator's truth after a step, for diagnostics only."""
 
     object_positions: dict[str, np.ndarray]
     object_yaws: dict[str, float]
-    eef_pos: np.ndarray
-    reach_distance: float  # end effector to the nearest of the task's reach points, metres
-    finger_contacts: dict[str, bool]
-    grasped: dict[str, bool]  # per grasp object
+    eef_pos: np.ndarray  # arm 0's
+    reach_distance: float  # end effector to the nearest of the task's reach points, metres (nearest arm)
+    finger_contacts: dict[str, bool]  # any arm's hand
+    grasped: dict[str, bool]  # per grasp object, by any arm
     success: bool
     staged_reward: float
     termination: tuple[str, str] | None
+    arms: tuple[ArmState, ...] = ()
 
     @property
     def holding(self) -> bool:
@@ -181,21 +242,24 @@ class Simulation:
             raise ValueError(f"unknown physics {physics!r} (known: {', '.join(PHYSICS)})")
         self.task = task
         self.env = task.make_env()
-        self.physics = physics
-        self.lean = LeanStep(self.env, PROPRIOCEPTION) if physics == "lean" else None
+        self.physics = physics_for(task, physics)
+        self.lean = LeanStep(self.env, PROPRIOCEPTION) if self.physics == "lean" else None
         self.image_size = image_size
         sim = self.env.sim
         self.renderer = FrameRenderer(sim.model._model, sim.data._data, image_size, image_size)
-        self.robot = self.env.robots[0]
-        self.gripper = self.robot.gripper["right"]
-        fingers = list(self.gripper.important_geoms["left_finger"]) + list(self.gripper.important_geoms["right_finger"])
-        # A tool fixed to the arm (Wipe's) has no fingers: its own geoms are what touches things.
-        self.finger_geoms = fingers if task.has_gripper else list(self.gripper.contact_geoms)
+        self.robots = list(self.env.robots)
+        self.robot = self.robots[0]
+        self.grippers = [robot.gripper["right"] for robot in self.robots]
+        self.hand_geoms = [task.hand_geoms(self.env, arm) for arm in range(task.arms)]
+        self.finger_geoms = [geom for geoms in self.hand_geoms for geom in geoms]
         self.action_low, self.action_high = (np.asarray(b, dtype=float) for b in self.env.action_spec)
         if len(self.action_low) != task.action_size:
             raise RuntimeError(
                 f"{task.name}: robosuite's action has {len(self.action_low)} numbers, not {task.action_size}"
             )
+        # World-to-base rotations of the robots: robosuite's OSC reads deltas and reports eef_quat in each
+        # robot's base frame, which for a single arm is the world's.
+        self._base_rotations = [base_rotation(self.env, robot) for robot in self.robots] if task.arms > 1 else None
         self.control_period = 1.0 / CONTROL_FREQ
         self._observation: dict | None = None
         self.step_count = 0
@@ -211,7 +275,9 @@ class Simulation:
         return self.proprioception()
 
     def step(self, action: np.ndarray) -> float:
-        """Apply one control step; returns the env's reward."""
+        """Apply one control step (world-frame deltas); returns the env's reward."""
+        if self._base_rotations is not None:
+            action = _to_base_frames(action, self._base_rotations, self.task.arm_action_size)
         if self.lean is not None:
             self.lean.step(action)
             reward = self.lean.reward(action)
@@ -222,9 +288,19 @@ class Simulation:
         return float(reward)
 
     def proprioception(self) -> dict:
-        """What a policy may know about its own body."""
+        """What a policy may know about its own body: arm 0's under their own names, arm i's (two-arm
+        tasks) as `arm<i>_<name>`; orientations in the world frame."""
         obs = self._observation
-        return {name.removeprefix("robot0_"): np.asarray(obs[name], dtype=float) for name in PROPRIOCEPTION}
+        proprio = {}
+        for arm in range(self.task.arms):
+            prefix = "" if arm == 0 else f"arm{arm}_"
+            for name in ARM_FIELDS:  # robosuite's robot<i>_<name>
+                value = obs.get(f"robot{arm}_{name}")
+                proprio[prefix + name] = np.zeros(0) if value is None else np.asarray(value, dtype=float)
+            if self._base_rotations is not None:
+                quat = proprio[prefix + "eef_quat"]
+                proprio[prefix + "eef_quat"] = mat2quat(self._base_rotations[arm] @ quat2mat(quat))
+        return proprio
 
     def render(self, camera_name: str = AGENT_CAMERA) -> tuple[np.ndarray, np.ndarray]:
         if camera_name == SIDE_CAMERA:
@@ -244,23 +320,39 @@ class Simulation:
         """The simulator's state for diagnostics; never handed to a policy."""
         env, task = self.env, self.task
         contact_geoms = task.object_contact_geoms(env)
-        eef = np.array(env.sim.data.site_xpos[self.robot.eef_site_id["right"]])
-        reach = [np.linalg.norm(eef - np.asarray(p)) for p in task.reach_points(env).values()]
+        arms = tuple(self._arm_state(arm, contact_geoms) for arm in range(task.arms))
         return SimState(
             object_positions={k: np.array(v) for k, v in task.object_positions(env).items()},
             object_yaws={k: float(v) for k, v in task.object_yaws(env).items()},
-            eef_pos=eef,
-            reach_distance=float(min(reach)) if reach else float("inf"),
-            finger_contacts={
-                name: bool(env.check_contact(self.finger_geoms, geoms)) for name, geoms in contact_geoms.items()
-            },
-            grasped={
-                name: bool(env._check_grasp(gripper=self.gripper, object_geoms=contact_geoms[name]))
-                for name in task.grasp_objects
-            },
+            eef_pos=arms[0].eef_pos,
+            reach_distance=min(arm.reach_distance for arm in arms),
+            finger_contacts={name: any(arm.finger_contacts[name] for arm in arms) for name in contact_geoms},
+            grasped={name: any(arm.grasped[name] for arm in arms) for name in task.grasp_objects},
             success=task.success(env),
             staged_reward=float(task.staged_reward(env)),
             termination=task.termination(env),
+            arms=arms,
+        )
+
+    def _arm_state(self, arm: int, contact_geoms: dict[str, list[str]]) -> ArmState:
+        env, task = self.env, self.task
+        eef = np.array(env.sim.data.site_xpos[self.robots[arm].eef_site_id["right"]])
+        reach = task.arm_reach_distance(env, arm, eef)
+        grasped = {
+            name: bool(env._check_grasp(gripper=self.grippers[arm], object_geoms=contact_geoms[name]))
+            for name in task.grasp_objects
+        }
+        progress = 1 - math.tanh(10.0 * reach)
+        if task.grasp_objects:
+            progress = 0.5 * progress + 0.5 * any(grasped.values())
+        return ArmState(
+            eef_pos=eef,
+            reach_distance=reach,
+            finger_contacts={
+                name: bool(env.check_contact(self.hand_geoms[arm], geoms)) for name, geoms in contact_geoms.items()
+            },
+            grasped=grasped,
+            progress=float(progress),
         )
 
     def state_vector(self) -> np.ndarray:
@@ -272,3 +364,19 @@ class Simulation:
     def state_digest(self) -> str:
         """A short hash of `state_vector`'s bytes: equal digests mean bit-identical states."""
         return hashlib.sha256(self.state_vector().tobytes()).hexdigest()[:16]
+
+
+def base_rotation(env, robot) -> np.ndarray:
+    """The rotation from `robot`'s base frame to the world (its base never moves)."""
+    body = env.sim.model.body_name2id(robot.robot_model.root_body)
+    return quat2mat(np.roll(env.sim.data.body_xquat[body], -1))  # MuJoCo's w, x, y, z to x, y, z, w
+
+
+def _to_base_frames(action: np.ndarray, rotations: list[np.ndarray], arm_size: int) -> np.ndarray:
+    """A world-frame action (per arm: translation, axis-angle rotation, gripper) in each robot's base frame."""
+    converted = np.array(action, dtype=float)
+    for arm, rotation in enumerate(rotations):
+        start = arm * arm_size
+        for part in (slice(start, start + 3), slice(start + 3, start + 6)):
+            converted[part] = rotation.T @ converted[part]
+    return converted

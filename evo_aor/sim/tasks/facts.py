@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from evo_aor.sim.tasks.base import AGENT_CAMERA, Task, _generator_holders
+from evo_aor.sim.tasks.base import AGENT_CAMERA, Task, _generator_holders, base_rotation
 
 OPEN, CLOSE = -1.0, 1.0
 GRIPPER_STEPS = 20  # control steps to open or close fully (closing takes about 10)
@@ -156,15 +156,17 @@ def _gripper(env, task: Task) -> dict:
 
 
 def _motion(env, task: Task) -> tuple[float, float]:
-    """End-effector travel per step at a translation number of 1.0 along world x."""
+    """End-effector travel per step at a translation number of 1.0 along arm 0's base x (the world's x for
+    a single arm; the raw env takes base-frame deltas)."""
     start = env.sim.data.site_xpos[env.robots[0].eef_site_id["right"]].copy()
+    base_x = base_rotation(env, env.robots[0])[:, 0]
     travel = []
     for _ in range(MOTION_STEPS):
         action = _action(task, grip=OPEN)
         action[0] = 1.0
         observation, *_ = env.step(action)
         now = observation["robot0_eef_pos"]
-        travel.append(float(now[0] - start[0]))
+        travel.append(float((now - start) @ base_x))
         start = now.copy()
     return travel[0], float(np.median(travel[-3:]))
 
@@ -182,8 +184,7 @@ def _narrowest_width(env, task: Task, name: str) -> float:
 
 def _action(task: Task, grip: float) -> np.ndarray:
     action = np.zeros(task.action_size)
-    if task.has_gripper:
-        action[-1] = grip
+    action[list(task.gripper_indices)] = grip
     return action
 
 
