@@ -1,6 +1,6 @@
-"""robosuite's single-arm suite beyond the paper's three tasks: each runs a real episode, resets bit for
-bit in any worker, reports progress in [0, 1], has a side view aimed at its action, and a system prompt
-with its own action."""
+"""robosuite's suite beyond the paper's three tasks (the two-arm tasks share the first checks): each runs
+a real episode, resets bit for bit in any worker, reports progress in [0, 1], has a side view aimed at
+its action, and a system prompt with its own action."""
 
 from __future__ import annotations
 
@@ -24,6 +24,10 @@ from evo_aor.sim.tasks.facts import measure
 from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
 NEW_TASKS = ("door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang")
+TWO_ARM_TASKS = ("two_arm_lift", "two_arm_handover", "two_arm_peg_in_hole")
+# Progress at reset where it is robosuite's shaped reward and that pays for nothing done: Handover's reach
+# term is 1 - tanh(d) with d in metres, PegInHole's orientation terms pay for the start pose.
+START_PROGRESS_BELOW = {"two_arm_handover": 0.15, "two_arm_peg_in_hole": 0.5}
 SWEEP = fixture_program("sweep")  # circles the hand at its start height, 7 or 6 numbers as the task needs
 
 
@@ -54,7 +58,7 @@ def test_the_other_new_tasks_reset_bit_identically_in_joblib_workers():
     assert_resets_are_bit_identical_in_two_workers(("nut_square", "nut_round", "pick_place"))
 
 
-@pytest.mark.parametrize("task", NEW_TASKS)
+@pytest.mark.parametrize("task", NEW_TASKS + TWO_ARM_TASKS)
 def test_reset_is_no_success_and_staged_progress_stays_in_the_unit_interval(task):
     sim = simulation_for(get_task(task))
     rng = np.random.default_rng(0)
@@ -62,13 +66,13 @@ def test_reset_is_no_success_and_staged_progress_stays_in_the_unit_interval(task
         sim.reset(seed)
         state = sim.truth()
         assert not state.success and state.termination is None
-        assert 0.0 <= state.staged_reward < 0.1  # nothing done yet
+        assert 0.0 <= state.staged_reward < START_PROGRESS_BELOW.get(task, 0.1)  # nothing done yet
         for _ in range(12):
             sim.step(rng.uniform(-1, 1, sim.task.action_size))
             assert 0.0 <= sim.truth().staged_reward <= 1.0
 
 
-@pytest.mark.parametrize("task", NEW_TASKS)
+@pytest.mark.parametrize("task", NEW_TASKS + TWO_ARM_TASKS)
 def test_the_side_view_renders_the_scene_with_the_tasks_objects_in_it(task):
     sim = simulation_for(get_task(task))
     sim.reset(0)
