@@ -24,7 +24,7 @@ from evo_aor.sim.tasks.facts import measure
 from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
 NEW_TASKS = ("door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang")
-TWO_ARM_TASKS = ("two_arm_lift", "two_arm_handover", "two_arm_peg_in_hole")
+TWO_ARM_TASKS = ("two_arm_lift", "two_arm_handover", "two_arm_peg_in_hole", "two_arm_transport")
 # Progress at reset where it is robosuite's shaped reward and that pays for nothing done: Handover's reach
 # term is 1 - tanh(d) with d in metres, PegInHole's orientation terms pay for the start pose.
 START_PROGRESS_BELOW = {"two_arm_handover": 0.15, "two_arm_peg_in_hole": 0.5}

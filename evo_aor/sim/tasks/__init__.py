@@ -15,6 +15,7 @@ from evo_aor.sim.tasks.tool_hang import ToolHang
 from evo_aor.sim.tasks.two_arm_handover import TwoArmHandover
 from evo_aor.sim.tasks.two_arm_lift import TwoArmLift
 from evo_aor.sim.tasks.two_arm_peg_in_hole import TwoArmPegInHole
+from evo_aor.sim.tasks.two_arm_transport import TwoArmTransport
 from evo_aor.sim.tasks.wipe import Wipe
 
 # The paper's three tasks, the rest of robosuite's single-arm manipulation suite, then its two-arm tasks.
@@ -33,6 +34,7 @@ TASKS: dict[str, type[Task]] = {
         TwoArmLift,
         TwoArmHandover,
         TwoArmPegInHole,
+        TwoArmTransport,
     )
 }
 
