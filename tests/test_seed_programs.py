@@ -21,7 +21,18 @@ HORIZON = 80
 POLICY_FAILURES = ("rejected", "crash", "timeout", "protocol")
 
 # The task suite's founders are naive first attempts, not expected to progress on every seed.
-NAIVE_FOUNDERS = {"door", "nut_square", "nut_round", "pick_place", "wipe", "tool_hang"}
+NAIVE_FOUNDERS = {
+    "door",
+    "nut_square",
+    "nut_round",
+    "pick_place",
+    "wipe",
+    "tool_hang",
+    "two_arm_lift",
+    "two_arm_handover",
+    "two_arm_peg_in_hole",
+    "two_arm_transport",
+}
 
 SEED_PROGRAMS = sorted(
     path

@@ -14,6 +14,7 @@ from test_task_suite import TWO_ARM_TASKS, assert_resets_are_bit_identical_in_tw
 
 from evo_aor.cli import run_cli
 from evo_aor.evaluate import main as evaluate_main
+from evo_aor.mutators.llm.evidence import PRESETS, episode_summary
 from evo_aor.runs.results import load
 from evo_aor.search import main as search_main
 from evo_aor.sim.episode import run_episode, simulation_for
@@ -57,7 +58,13 @@ class Controller:
 
 
 def test_two_arm_resets_are_bit_identical_in_joblib_workers_whatever_ran_before():
-    assert_resets_are_bit_identical_in_two_workers(TWO_ARM_TASKS)
+    # One task with grippers and a placement sampler, one without either (only the arms' joint noise).
+    assert_resets_are_bit_identical_in_two_workers(("two_arm_lift", "two_arm_peg_in_hole"))
+
+
+@pytest.mark.slow
+def test_the_other_two_arm_tasks_reset_bit_identically_in_joblib_workers():
+    assert_resets_are_bit_identical_in_two_workers(("two_arm_handover", "two_arm_transport"))
 
 
 @pytest.mark.parametrize("task", TWO_ARM_TASKS)
@@ -157,3 +164,13 @@ def test_a_search_runs_on_a_two_arm_task_with_two_workers(tmp_path, capsys):
     assert "lean step drives one robot" in capsys.readouterr().err
     episodes = load(out).evaluations
     assert len(episodes) >= 3 and (episodes["steps"] == 4).all() and not episodes["success"].any()
+
+
+def test_the_evidence_of_a_two_arm_episode_tells_each_arms_share():
+    outcome = run_episode(SWEEP, "two_arm_lift", 2, EpisodeConfig(horizon=6))
+    text = episode_summary(outcome, PRESETS["full"], 80.0)
+    arm_lines = [line for line in text.splitlines() if line.startswith("- arm ")]
+    assert [line[:8] for line in arm_lines] == ["- arm 0:", "- arm 1:"]
+    for line, record in zip(arm_lines, outcome.diagnostics["arms"], strict=True):
+        assert f"best progress {record['best_progress']:.2f}" in line
+        assert f"{record['min_reach_distance_m'] * 100:.1f} cm" in line
