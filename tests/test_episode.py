@@ -13,9 +13,10 @@ from support import fixture_program
 
 from evo_aor.runs.rundir import parse_key_frame_file_name
 from evo_aor.sandbox.client import PolicyLimits
-from evo_aor.sim.episode import run_episode
+from evo_aor.sim.episode import run_episode, simulation_for
 from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.outcome import EpisodeOutcome
+from evo_aor.sim.tasks import get_task
 from evo_aor.workers.pool import Backend, EpisodeJob, run_jobs
 
 SHORT = EpisodeConfig(horizon=30)
@@ -129,3 +130,20 @@ def test_every_task_runs_an_episode(task):
     assert outcome.steps > 0 and not outcome.success
     assert set(outcome.initial_object_positions) == {"stack": {"cubeA", "cubeB"}, "pick_place_can": {"can"}}[task]
     assert np.isfinite(outcome.min_eef_target_dist)
+
+
+@pytest.mark.parametrize("physics", ["lean", "robosuite"])
+def test_an_episode_whose_physics_blows_up_ends_as_unstable_physics(physics):
+    # MuJoCo resets the simulation itself when it finds NaN or inf; the episode after that follows nothing.
+    config = EpisodeConfig(horizon=12, physics=physics)
+    sim = simulation_for(get_task("lift"), physics=physics)
+
+    def corrupt(view) -> None:
+        if view.step == 3:
+            sim.env.sim.data.qvel[:] = np.nan
+
+    outcome = run_episode(fixture_program("grasp"), "lift", 0, config, on_step=corrupt)
+    assert outcome.failure_mode == "unstable_physics" and not outcome.success
+    assert outcome.steps == 5 and outcome.failure.startswith("step 4: MuJoCo found NaN or inf")
+    clean = run_episode(fixture_program("grasp"), "lift", 0, config)  # the next reset starts clean
+    assert clean.failure_mode != "unstable_physics" and clean.steps == 12

@@ -168,6 +168,10 @@ class _EpisodeRunner:
             if held >= self.config.success_hold_steps:
                 outcome.success = True
                 break
+            if self.sim.unstable():
+                outcome.failure_mode = "unstable_physics"
+                outcome.failure = f"step {step}: MuJoCo found NaN or inf in the physics and reset the simulation"
+                break
             if state.termination is not None and not state.success:
                 outcome.failure_mode, reason = state.termination
                 outcome.failure = f"step {step}: {reason}"

@@ -23,6 +23,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
 
+import mujoco
 import numpy as np
 
 from evo_aor.config import PHYSICS
@@ -132,6 +133,9 @@ class Task(ABC):
         """The diagnostic view of this episode: from the side, aimed at the objects' start."""
         centre = np.mean(list(object_positions.values()), axis=0) + np.array([0.0, 0.0, 0.08])
         return FreeView(SIDE_CAMERA, tuple(float(v) for v in centre), distance=0.75, azimuth=90.0, elevation=-12.0)
+
+
+_UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 def physics_for(task: Task, physics: str) -> str:
@@ -286,6 +290,12 @@ class Simulation:
             self._observation, reward, _, _ = self.env.step(action)
         self.step_count += 1
         return float(reward)
+
+    def unstable(self) -> bool:
+        """Whether MuJoCo has found NaN, inf or huge positions, velocities or accelerations since the last
+        reset: it then resets the simulation itself, and the episode no longer follows its actions."""
+        warnings = self.env.sim.data._data.warning
+        return any(int(warnings[kind].number) > 0 for kind in _UNSTABLE)
 
     def proprioception(self) -> dict:
         """What a policy may know about its own body: arm 0's under their own names, arm i's (two-arm
