@@ -59,6 +59,7 @@ def sheets(body: dict) -> list[np.ndarray]:
     return [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR) for d in data]
 
 
+@pytest.mark.slow
 def test_the_paper_preset_shows_what_the_papers_agent_had_and_full_shows_the_truth(tmp_path):
     paper = first_request(tmp_path, "paper")
     text = paper["messages"][0]["content"][0]["text"]

@@ -214,10 +214,14 @@ def test_lean_step_matches_robosuite_over_full_horizons(pair):
 # -- the repository's tasks and seed programs ---------------------------------------------------------------
 
 
+# Two-arm tasks run robosuite's step under either setting: there is no lean step to compare.
+ONE_ARM_TASKS = sorted(name for name, task in TASKS.items() if task.arms == 1)
+
+
 def _seed_programs() -> list[tuple[str, str]]:
     """(task, program) for every task's seed programs."""
     found = []
-    for task in sorted(TASKS):
+    for task in ONE_ARM_TASKS:
         try:
             found += [(task, path.stem) for path in seed_program_files(task)]
         except FileNotFoundError:  # a task without seed programs yet
@@ -268,7 +272,7 @@ def _drive_simulations(reference: Simulation, lean: Simulation, seed: int, actio
     deviation.steps += len(actions)
 
 
-@pytest.mark.parametrize("task", sorted(TASKS))
+@pytest.mark.parametrize("task", ONE_ARM_TASKS)
 def test_every_task_steps_alike_under_both_physics(task_pairs, task):
     reference, lean = task_pairs(task)
     deviation = Deviation()
@@ -279,7 +283,7 @@ def test_every_task_steps_alike_under_both_physics(task_pairs, task):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", sorted(TASKS))
+@pytest.mark.parametrize("task", ONE_ARM_TASKS)
 def test_every_task_steps_alike_over_its_horizon(task_pairs, task):
     reference, lean = task_pairs(task)
     deviation = Deviation()
@@ -413,6 +417,7 @@ def test_the_physics_setting_reaches_a_searchs_episodes():
     assert default.differences(chosen) == []  # a run may resume under the other physics: same episodes
 
 
+@pytest.mark.slow
 def test_evaluate_runs_robosuites_step_when_asked(tmp_path, capsys):
     from support import ISLANDS
 

@@ -230,12 +230,14 @@ def _placement_samplers(sampler):
 
 def _generator_holders(env) -> list:
     """Everything in a robosuite env that draws from its own generator at reset: the env (robot
-    joint noise, ...), each placement sampler, and the arena (Wipe's dirt path)."""
+    joint noise, ...), each placement sampler, the arena (Wipe's dirt path) and the objects (a
+    hammer's flip, in Handover and Transport)."""
     samplers = (
         list(_placement_samplers(env.placement_initializer)) if getattr(env, "placement_initializer", None) else []
     )
     arena = env.model.mujoco_arena
-    return [env, *samplers, *([arena] if hasattr(arena, "rng") else [])]
+    objects = [obj for obj in env.model.mujoco_objects if hasattr(obj, "rng")]
+    return [env, *samplers, *([arena] if hasattr(arena, "rng") else []), *objects]
 
 
 class Simulation:
