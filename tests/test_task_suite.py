@@ -150,6 +150,7 @@ def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
     assert ("No gripper number" in text) == (not spec.has_gripper)
 
 
+@pytest.mark.slow  # test_two_arm runs a search on TwoArmPegInHole, which has no grippers either
 def test_a_search_runs_on_a_task_without_a_gripper(tmp_path):
     islands = tmp_path / "islands" / "wipe"
     islands.mkdir(parents=True)

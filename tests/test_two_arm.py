@@ -152,12 +152,12 @@ def test_evaluate_scores_a_two_arm_task_and_says_which_step_runs(tmp_path, capsy
     assert [e["steps"] for e in episodes] == [3, 3] and {e["failure_mode"] for e in episodes} == {"never_reached"}
 
 
-def test_a_search_runs_on_a_two_arm_task_with_two_workers(tmp_path, capsys):
-    islands = tmp_path / "islands" / "two_arm_lift"
+def test_a_search_runs_on_a_two_arm_task_without_grippers_with_two_workers(tmp_path, capsys):
+    islands = tmp_path / "islands" / "two_arm_peg_in_hole"
     islands.mkdir(parents=True)
     shutil.copy(PROGRAMS / "sweep.py", islands / "sweep.py")
     out = tmp_path / "run"
-    argv = ["two_arm_lift", "--islands", "1", "--mutator", "tune", "--budget", "1", "--search-seeds", "2"]
+    argv = ["two_arm_peg_in_hole", "--islands", "1", "--mutator", "tune", "--budget", "1", "--search-seeds", "2"]
     argv += ["--cascade-seeds", "1", "--selection-seeds", "1", "--held-out-seeds", "0", "--horizon", "4"]
     argv += ["--islands-dir", str(tmp_path / "islands"), "--out", str(out), "--quiet"]
     assert run_cli(search_main, argv) == 0

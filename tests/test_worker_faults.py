@@ -27,6 +27,7 @@ def test_a_hung_worker_is_killed_replaced_and_its_episode_fails_as_timeout(tmp_p
     assert_hung_worker_handled(*search_with_a_fault(tmp_path / "run", signal.SIGSTOP))
 
 
+@pytest.mark.slow
 def test_a_worker_that_dies_is_replaced_and_its_episodes_run_again(tmp_path):
     summary, run, _ = search_with_a_fault(tmp_path / "run", signal.SIGKILL)
     assert_dead_worker_handled(summary, run)
