@@ -118,6 +118,7 @@ def _sheet_tiles(image_block: dict) -> list[np.ndarray]:
     return [sheet[row * TILE : (row + 1) * TILE, c * TILE : (c + 1) * TILE] for c in range(columns) for row in (0, 1)]
 
 
+@pytest.mark.slow
 def test_a_search_on_a_cluster_of_dask_commands_gets_its_key_frames_and_contact_sheets(dask_commands_cluster):
     """The llm mutator's evidence episodes run on workers that cannot see the run directory: their
     key frames come back with the results, so the contact sheets shown to the model are not blank."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from engine_support import ScriptedMutator, blind_variant, grasp_variant, run_engine, small
 
 from evo_aor.evolution.splits import SeedSplits
@@ -24,6 +25,7 @@ def test_a_duplicate_child_is_not_evaluated(tmp_path):
     assert summary.candidates == 1
 
 
+@pytest.mark.slow
 def test_the_live_view_counts_the_held_out_episodes_of_the_finals(tmp_path):
     config = small(islands=1, budget=1, held_out_seeds=3)
     mutator = ScriptedMutator(lambda c: grasp_variant(14))

@@ -39,6 +39,7 @@ def test_endless_bad_replies_back_off_and_three_in_a_row_stop_the_run(server, tm
     assert firsts[1] - firsts[0] >= 0.3 and firsts[2] - firsts[1] >= 0.6  # 1x, then 2x the back-off
 
 
+@pytest.mark.slow
 def test_the_call_budget_ends_a_run_that_makes_children(server, tmp_path):
     good = {"diagnosis": ["x"], "reasoning": "r", "strategy": "s", "confidence": 0.5}
     server.script(
@@ -50,6 +51,7 @@ def test_the_call_budget_ends_a_run_that_makes_children(server, tmp_path):
     assert summary.children == 3 and len(load(tmp_path / "run").calls) == 3
 
 
+@pytest.mark.slow
 def test_invalid_json_oversized_programs_and_wrong_fields_are_recorded(server, tmp_path):
     good = {
         "diagnosis": ["slow"],

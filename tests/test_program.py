@@ -88,6 +88,7 @@ class _Finaliser:
         time.sleep(0)
 
 
+@pytest.mark.slow
 def test_programs_are_parsed_safely_from_several_threads_at_once():
     # CPython 3.11's AST constructor keeps one recursion counter per interpreter (cpython#106905):
     # unguarded, this fails with "SystemError: AST constructor recursion depth mismatch".

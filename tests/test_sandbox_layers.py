@@ -12,6 +12,7 @@ import sqlite3
 import subprocess
 import sys
 
+import pytest
 from engine_support import ISLANDS_DIR, small
 from support import ISLANDS, TESTS
 
@@ -85,6 +86,7 @@ def test_search_refuses_a_machine_without_landlock_and_writes_nothing(tmp_path):
     assert not run.exists() and not (tmp_path / "results").exists()
 
 
+@pytest.mark.slow
 def test_search_with_the_flag_records_it_in_config_events_summary_report_and_outcomes(tmp_path):
     from evo_aor import analysis, report
     from evo_aor.cli import run_cli

@@ -48,14 +48,14 @@ def assert_resets_are_bit_identical_in_two_workers(tasks: tuple[str, ...]) -> No
 
 
 def test_a_seeded_reset_is_bit_identical_in_joblib_workers_whatever_ran_before():
-    # The three tasks whose randomness is drawn outside robosuite's usual samplers: Door's pose goes
-    # into the model, Wipe's dirt path comes from the arena's generator, ToolHang rotates about y.
-    assert_resets_are_bit_identical_in_two_workers(("door", "wipe", "tool_hang"))
+    # Two of the tasks whose randomness is drawn outside robosuite's usual samplers: Door's pose goes
+    # into the model, Wipe's dirt path comes from the arena's generator (ToolHang's is with the slow ones).
+    assert_resets_are_bit_identical_in_two_workers(("door", "wipe"))
 
 
 @pytest.mark.slow
 def test_the_other_new_tasks_reset_bit_identically_in_joblib_workers():
-    assert_resets_are_bit_identical_in_two_workers(("nut_square", "nut_round", "pick_place"))
+    assert_resets_are_bit_identical_in_two_workers(("nut_square", "nut_round", "pick_place", "tool_hang"))
 
 
 @pytest.mark.parametrize("task", NEW_TASKS + TWO_ARM_TASKS)
