@@ -20,7 +20,7 @@ from evo_aor.search import main as search_main
 from evo_aor.sim.episode import run_episode, simulation_for
 from evo_aor.sim.episode_config import EpisodeConfig
 from evo_aor.sim.tasks import get_task
-from evo_aor.vision import gripper_yaw, wrap_angle
+from evo_aor.vision import finger_axis, gripper_yaw, wrap_angle
 
 SWEEP = fixture_program("sweep")  # circles every hand at its start height
 
@@ -111,13 +111,20 @@ def test_a_world_frame_action_moves_and_turns_each_arm_in_the_world_frame(task):
         assert 0.15 < turned < 0.5, (arm, turned)
 
 
-def test_both_hands_start_pointing_down_in_the_world_frame():
+def test_each_arms_world_orientation_gives_the_direction_its_fingers_close_along():
+    # robosuite reports eef_quat in each base frame; the two bases are turned 90 degrees either way, so an
+    # unconverted orientation would put each arm's finger axis 90 degrees off what MuJoCo shows.
     sim = simulation_for(get_task("two_arm_lift"))
     proprio = sim.reset(0)
-    for name in ("eef_quat", "arm1_eef_quat"):
-        x, y, z, w = proprio[name]
-        down = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])  # the hand's z axis
-        assert down[2] < -0.95, name
+    model, data = sim.env.sim.model, sim.env.sim.data
+    for arm, prefix in ((0, ""), (1, "arm1_")):
+        pads = sim.grippers[arm].important_geoms
+        left, right = (
+            data.geom_xpos[model.geom_name2id(pads[side][0])] for side in ("left_fingerpad", "right_fingerpad")
+        )
+        measured = (right - left)[:2] / np.linalg.norm((right - left)[:2])
+        expected = finger_axis(gripper_yaw(proprio[prefix + "eef_quat"]))
+        assert abs(float(measured @ expected)) > 0.98, (arm, measured, expected)
 
 
 def test_the_policy_sees_both_arms_and_its_action_moves_only_arm_one():

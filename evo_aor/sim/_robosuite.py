@@ -17,6 +17,6 @@ logging.getLogger("robosuite_logs").addFilter(_DropHarmless())
 
 import robosuite  # noqa: E402
 from robosuite.controllers import load_composite_controller_config  # noqa: E402
-from robosuite.utils.transform_utils import mat2quat, quat2mat  # noqa: E402
+from robosuite.utils.transform_utils import quat2mat  # noqa: E402
 
-__all__ = ["load_composite_controller_config", "mat2quat", "quat2mat", "robosuite"]
+__all__ = ["load_composite_controller_config", "quat2mat", "robosuite"]

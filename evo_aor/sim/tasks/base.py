@@ -10,8 +10,9 @@ renderer), reset bit-identically from a seed, rendered lazily through `FrameRend
 lean control step (`evo_aor.sim.lean_control`, the default) or by robosuite's own `env.step`.
 
 Two-arm tasks (robosuite's TwoArm envs, two UR5e in robosuite's default "opposed" placement) keep the
-single-arm conventions for every arm: a policy's actions and `eef_quat` are in the world frame, and the
-Simulation turns them into each robot's base frame, where robosuite's OSC reads them. The lean step
+single-arm conventions for every arm: a policy's actions are in the world frame, and the Simulation
+turns them into each robot's base frame, where robosuite's OSC reads them (robosuite reports `eef_quat`
+in the world frame already). The lean step
 drives one robot, so two-arm tasks always run robosuite's own `env.step`.
 """
 
@@ -27,7 +28,7 @@ import mujoco
 import numpy as np
 
 from evo_aor.config import PHYSICS
-from evo_aor.sim._robosuite import load_composite_controller_config, mat2quat, quat2mat, robosuite
+from evo_aor.sim._robosuite import load_composite_controller_config, quat2mat, robosuite
 from evo_aor.sim.camera import Camera
 from evo_aor.sim.lean_control import LeanStep
 from evo_aor.sim.observation import ARM_FIELDS
@@ -263,8 +264,8 @@ class Simulation:
             raise RuntimeError(
                 f"{task.name}: robosuite's action has {len(self.action_low)} numbers, not {task.action_size}"
             )
-        # World-to-base rotations of the robots: robosuite's OSC reads deltas and reports eef_quat in each
-        # robot's base frame, which for a single arm is the world's.
+        # Base-to-world rotations of the robots: robosuite's OSC reads deltas in each robot's base frame,
+        # which for a single arm is the world's (eef_quat it reports in the world frame).
         self._base_rotations = [base_rotation(self.env, robot) for robot in self.robots] if task.arms > 1 else None
         self.control_period = 1.0 / CONTROL_FREQ
         self._observation: dict | None = None
@@ -301,7 +302,7 @@ class Simulation:
 
     def proprioception(self) -> dict:
         """What a policy may know about its own body: arm 0's under their own names, arm i's (two-arm
-        tasks) as `arm<i>_<name>`; orientations in the world frame."""
+        tasks) as `arm<i>_<name>`; robosuite reports every arm's orientation in the world frame."""
         obs = self._observation
         proprio = {}
         for arm in range(self.task.arms):
@@ -309,9 +310,6 @@ class Simulation:
             for name in ARM_FIELDS:  # robosuite's robot<i>_<name>
                 value = obs.get(f"robot{arm}_{name}")
                 proprio[prefix + name] = np.zeros(0) if value is None else np.asarray(value, dtype=float)
-            if self._base_rotations is not None:
-                quat = proprio[prefix + "eef_quat"]
-                proprio[prefix + "eef_quat"] = mat2quat(self._base_rotations[arm] @ quat2mat(quat))
         return proprio
 
     def render(self, camera_name: str = AGENT_CAMERA) -> tuple[np.ndarray, np.ndarray]:
