@@ -28,22 +28,13 @@ FIRST_PROGRAM = (
 def first_program_prompt(task_name: str) -> str:
     """The system prompt for `task_name` with the default settings, asking for a first program."""
     from evo_aor.config import make_config
-    from evo_aor.mutators.llm.prompting import Prompts, RunFacts
-    from evo_aor.sim.episode_config import episode_config_for
+    from evo_aor.mutators.llm.mutator import run_facts_for
+    from evo_aor.mutators.llm.prompting import Prompts
     from evo_aor.sim.tasks import get_task
-    from evo_aor.sim.tasks.facts import measure
 
     task = get_task(task_name)
     config = make_config(task=task.name)
-    episodes = episode_config_for(config)
-    run = RunFacts(
-        horizon=episodes.horizon_for(task),
-        success_hold_steps=episodes.success_hold_steps,
-        step_budget_ms=config.step_budget_ms,
-        step_hard_limit_s=config.step_hard_limit_s,
-        robot_facts=measure(task).text(),
-        how_to_answer="",
-    )
+    run = run_facts_for(config, how_to_answer="")
     text = Prompts(config.prompts_dir).system(task, run)
     head, found, _ = text.rpartition(ANSWER_HEADER)
     if not found:

@@ -18,6 +18,7 @@ import threading
 import time
 from pathlib import Path
 
+from evo_aor.config import SearchConfig
 from evo_aor.evolution.scoring import Score
 from evo_aor.mutators.base import LineageEntry, MutationContext, ProgramView, Proposal, ProposalBudget
 from evo_aor.mutators.llm import evidence
@@ -272,21 +273,11 @@ def make_llm_mutator(run: RunDirectory) -> LLMMutator:
 
         replies = recorded_replies(Path(spec.split(":", 1)[1]))
         backend = ReplayBackend(replies[run.db.count("calls") :])  # a resumed replay continues where it was
-    task = get_task(config.task)
-    episodes = episode_config_for(config)
-    facts = RunFacts(
-        horizon=episodes.horizon_for(task),
-        success_hold_steps=episodes.success_hold_steps,
-        step_budget_ms=config.step_budget_ms,
-        step_hard_limit_s=config.step_hard_limit_s,
-        robot_facts=measure(task).text(),
-        how_to_answer=backend.answer_instructions,
-    )
     return LLMMutator(
         backend,
         Prompts(config.prompts_dir),
         config.task,
-        facts,
+        run_facts_for(config, backend.answer_instructions),
         evidence.PRESETS[config.evidence],
         config.repair_rounds,
         config.failure_episodes,
@@ -386,3 +377,17 @@ def _regression(context: MutationContext) -> str:
 def _family(strategy: str) -> str:
     words = re.findall(r"[a-z0-9]+", strategy.lower())
     return "explore-" + "-".join(words[:4]) if words else "explore"
+
+
+def run_facts_for(config: SearchConfig, how_to_answer: str) -> RunFacts:
+    """What the system prompt says of a run with `config`: its episode settings and the task's measured facts."""
+    task = get_task(config.task)
+    episodes = episode_config_for(config)
+    return RunFacts(
+        horizon=episodes.horizon_for(task),
+        success_hold_steps=episodes.success_hold_steps,
+        step_budget_ms=config.step_budget_ms,
+        step_hard_limit_s=config.step_hard_limit_s,
+        robot_facts=measure(task).text(),
+        how_to_answer=how_to_answer,
+    )
