@@ -134,7 +134,11 @@ def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
     assert ("The fingertips reach" in text) == spec.has_gripper
     if spec.has_gripper:
         assert 0.09 < facts.gripper["opening_m"] < 0.12 and 0.0 < facts.gripper["reach_open_m"] < 0.03
-        for name in spec.grasp_objects:  # closed on an object, the first joint stops between open and closed
+        # the whole open hand is wider than the gap between its pads (a Robotiq 2F-85 is about 15 cm)
+        assert facts.gripper["opening_m"] < facts.gripper["outer_width_m"] < 0.2
+        assert f"span {facts.gripper['outer_width_m'] * 100:.1f} cm along the direction the pads close" in text
+        assert set(facts.gripper["closed_on"]) == set(spec.grasp_objects or spec.objects)  # Door: its handle
+        for name in spec.grasp_objects or spec.objects:  # closed on one, the first joint stops between open and closed
             width, value = facts.gripper["closed_on"][name]
             assert (
                 0 < width < facts.gripper["opening_m"]

@@ -51,23 +51,28 @@ class TaskFacts:
             f"{self.fovy_deg:g} degrees; the image's right is "
             f"world ({_xyz(self.camera_right)}) and its top is world ({_xyz(self.camera_up)}).",
         ]
-        g = self.gripper
-        if g is not None:
-            lines += [
-                f"- The fingertips reach {g['reach_open_m'] * 100:.1f} cm below `obs.eef_pos` with the gripper open "
-                f"({g['reach_closed_m'] * 100:.1f} cm closed). Open, the finger pads are {g['opening_m'] * 100:.1f} cm "
-                f"apart; closed on nothing they stop {g['closed_gap_m'] * 100:.1f} cm apart; closing from open takes "
-                f"about {g['close_steps']} steps.",
-                f"- `obs.gripper_qpos` ({len(g['open'])} joint angles, rad): open {_vector(g['open'])}; closed on "
-                f"nothing {_vector(g['closed_empty'])}. Its first number runs from {g['open'][0]:.2f} (open) to "
-                f"{g['closed_empty'][0]:.2f} (closed on nothing); closed on an object it stops in between: "
-                + "; ".join(
-                    f"{name} ({width * 100:.1f} cm across its narrowest part) about {value:.2f}"
-                    for name, (width, value) in g["closed_on"].items()
-                )
-                + " (read off the closing sweep at those widths).",
-            ]
+        if self.gripper is not None:
+            lines += _gripper_lines(self.gripper)
         return "\n".join(lines)
+
+
+def _gripper_lines(g: dict) -> list[str]:
+    closed_on = "; ".join(
+        f"{name} ({width * 100:.1f} cm across its narrowest part) about {value:.2f}"
+        for name, (width, value) in g["closed_on"].items()
+    )
+    on_objects = f": {closed_on} (read off the closing sweep at those widths)" if closed_on else ""
+    return [
+        f"- The fingertips reach {g['reach_open_m'] * 100:.1f} cm below `obs.eef_pos` with the gripper open "
+        f"({g['reach_closed_m'] * 100:.1f} cm closed). Open, the finger pads are {g['opening_m'] * 100:.1f} cm "
+        f"apart; closed on nothing they stop {g['closed_gap_m'] * 100:.1f} cm apart; closing from open takes "
+        f"about {g['close_steps']} steps.",
+        f"- The open hand's collision shapes (palm, knuckles, fingers) span {g['outer_width_m'] * 100:.1f} cm along "
+        f"the direction the pads close in and {g['outer_depth_m'] * 100:.1f} cm across it.",
+        f"- `obs.gripper_qpos` ({len(g['open'])} joint angles, rad): open {_vector(g['open'])}; closed on "
+        f"nothing {_vector(g['closed_empty'])}. Its first number runs from {g['open'][0]:.2f} (open) to "
+        f"{g['closed_empty'][0]:.2f} (closed on nothing); closed on an object it stops in between{on_objects}.",
+    ]
 
 
 @functools.cache
@@ -129,6 +134,13 @@ def _gripper(env, task: Task) -> dict:
         observation, *_ = env.step(_action(task, grip=OPEN))
     opened = observation["robot0_gripper_qpos"].copy()
     opening, reach_open = gap(), reach()
+    closing_axis = data.geom_xpos[pads[0]] - data.geom_xpos[pads[1]]
+    closing_axis /= np.linalg.norm(closing_axis)
+    across = np.cross(closing_axis, [0.0, 0.0, 1.0])
+    shapes = [_geom(model, name) for name in gripper.contact_geoms]
+    outer_width, outer_depth = (
+        _span(model, data, shapes, axis) for axis in (closing_axis, across / np.linalg.norm(across))
+    )
     sweep = [(opening, float(opened[0]))]
     steps = GRIPPER_STEPS
     for step in range(GRIPPER_STEPS):
@@ -140,7 +152,7 @@ def _gripper(env, task: Task) -> dict:
     gaps, values = np.array([g for g, _ in sweep]), np.array([v for _, v in sweep])
     order = np.argsort(gaps)
     closed_on = {}
-    for name in task.grasp_objects:
+    for name in task.grasp_objects or task.objects:  # what the hand closes on: a door's handle too
         width = _narrowest_width(env, task, name)
         closed_on[name] = (width, float(np.interp(width, gaps[order], values[order])))
     return {
@@ -152,7 +164,20 @@ def _gripper(env, task: Task) -> dict:
         "reach_closed_m": reach(),
         "close_steps": steps,
         "closed_on": closed_on,
+        "outer_width_m": outer_width,
+        "outer_depth_m": outer_depth,
     }
+
+
+def _span(model, data, geoms: list[int], axis: np.ndarray) -> float:
+    """The extent along `axis` of the geoms' oriented bounding boxes, together."""
+    low, high = np.inf, -np.inf
+    for geom in geoms:
+        rotation = data.geom_xmat[geom].reshape(3, 3)
+        centre = (data.geom_xpos[geom] + rotation @ model.geom_aabb[geom][:3]) @ axis
+        half = np.abs(rotation.T @ axis) @ model.geom_aabb[geom][3:]
+        low, high = min(low, centre - half), max(high, centre + half)
+    return float(high - low)
 
 
 def _motion(env, task: Task) -> tuple[float, float]:
