@@ -58,6 +58,27 @@ def test_the_paper_tasks_keep_their_categories_with_several_watched_objects():
     assert classify_failure(stand_moved, tool_hang) == "pushed_target"  # any watched object counts
 
 
+def arm(reach: float, **grasps: int) -> dict:
+    """One arm's diagnostics on a two-arm task."""
+    return {"finger_contact_steps": {}, "grasp_steps_by_object": grasps, "min_reach_distance_m": reach}
+
+
+@pytest.mark.parametrize(
+    ("second_arm", "expected"),
+    [
+        (arm(0.04), "grasp_miss"),  # came within 5 cm of the handle, never held it
+        (arm(0.3), "never_reached"),
+        (arm(0.01, handle=50), "lift_failed"),  # both held, nothing lost, no success
+    ],
+)
+def test_a_two_arm_episode_fails_by_the_arm_that_never_held_its_object(second_arm, expected):
+    """TwoArmHandover: arm 0 lifted the hammer 17 cm; what arm 1 did decides the category."""
+    lifted = {"grasp_steps": 400, "max_lift_m": 0.17, "grasp_steps_by_object": {"hammer": 400, "handle": 400}}
+    first_arm = arm(0.06, hammer=400, handle=400)
+    record = outcome("two_arm_handover", reach=0.04, arms=[first_arm, second_arm], **lifted)
+    assert classify_failure(record, get_task("two_arm_handover")) == expected
+
+
 def test_the_seed_table_shows_each_objects_start_and_yaw_and_the_hint_can_name_a_yaw():
     outcomes = []
     for seed in range(24):
