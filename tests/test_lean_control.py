@@ -272,7 +272,14 @@ def _drive_simulations(reference: Simulation, lean: Simulation, seed: int, actio
     deviation.steps += len(actions)
 
 
-@pytest.mark.parametrize("task", ONE_ARM_TASKS)
+# Contact walks on the paper's tasks and Door by default; the other tasks' walks (4-6 s each) are slow, and
+# every task keeps its few-steps check above.
+DEFAULT_WALK_TASKS = {"lift", "pick_place_can", "stack", "door"}
+
+
+@pytest.mark.parametrize(
+    "task", [t if t in DEFAULT_WALK_TASKS else pytest.param(t, marks=pytest.mark.slow) for t in ONE_ARM_TASKS]
+)
 def test_every_task_steps_alike_under_both_physics(task_pairs, task):
     reference, lean = task_pairs(task)
     deviation = Deviation()

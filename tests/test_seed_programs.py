@@ -49,7 +49,15 @@ def test_every_task_has_a_seed_program() -> None:
     assert sum(path.parent.name == "stack" for path in SEED_PROGRAMS) >= 3
 
 
-@pytest.mark.parametrize("path", SEED_PROGRAMS, ids=lambda p: f"{p.parent.name}/{p.stem}")
+# robosuite's two-arm step makes these founders' episodes take 6-12 s; TwoArmPegInHole's stay in the default suite.
+SLOW_FOUNDERS = {"two_arm_lift", "two_arm_handover", "two_arm_transport"}
+
+
+@pytest.mark.parametrize(
+    "path",
+    [pytest.param(p, marks=pytest.mark.slow) if p.parent.name in SLOW_FOUNDERS else p for p in SEED_PROGRAMS],
+    ids=lambda p: f"{p.parent.name}/{p.stem}",
+)
 def test_seed_program_progresses(path: Path) -> None:
     program = Program.from_file(path)  # validates the sandbox rules and PARAMS
     assert program.strategy, "STRATEGY must name the approach"

@@ -58,13 +58,14 @@ class Controller:
 
 
 def test_two_arm_resets_are_bit_identical_in_joblib_workers_whatever_ran_before():
-    # One task with grippers and a placement sampler, one without either (only the arms' joint noise).
-    assert_resets_are_bit_identical_in_two_workers(("two_arm_lift", "two_arm_peg_in_hole"))
+    # The cheapest two-arm reset (no grippers, only the arms' joint noise); the others are slow.
+    assert_resets_are_bit_identical_in_two_workers(("two_arm_peg_in_hole",))
 
 
 @pytest.mark.slow
 def test_the_other_two_arm_tasks_reset_bit_identically_in_joblib_workers():
-    assert_resets_are_bit_identical_in_two_workers(("two_arm_handover", "two_arm_transport"))
+    # TwoArmLift: grippers and a placement sampler; Handover and Transport: the hammer's own generator.
+    assert_resets_are_bit_identical_in_two_workers(("two_arm_lift", "two_arm_handover", "two_arm_transport"))
 
 
 @pytest.mark.parametrize("task", TWO_ARM_TASKS)
