@@ -137,8 +137,9 @@ def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
         # the whole open hand is wider than the gap between its pads (a Robotiq 2F-85 is about 15 cm)
         assert facts.gripper["opening_m"] < facts.gripper["outer_width_m"] < 0.2
         assert f"span {facts.gripper['outer_width_m'] * 100:.1f} cm along the direction the pads close" in text
-        assert set(facts.gripper["closed_on"]) == set(spec.grasp_objects or spec.objects)  # Door: its handle
-        for name in spec.grasp_objects or spec.objects:  # closed on one, the first joint stops between open and closed
+        assert set(facts.gripper["closed_on"]) == set(spec.hand_objects)  # Door: its handle
+        assert "in between:  (" not in text  # the closing readings' clause is never left empty
+        for name in spec.hand_objects:  # closed on one, the first joint stops between open and closed
             width, value = facts.gripper["closed_on"][name]
             assert (
                 0 < width < facts.gripper["opening_m"]

@@ -97,10 +97,15 @@ class Task(ABC):
         """Yaw (radians, about world z) of each object's body: the heading of its x axis in the x-y plane."""
         return {name: _yaw(env.sim.data.body_xquat[body]) for name, body in self.object_bodies(env).items()}
 
+    @property
+    def hand_objects(self) -> tuple[str, ...]:
+        """What the hand works on: the grasp objects, or every object where none is picked up (a door's handle)."""
+        return self.grasp_objects or self.objects
+
     def reach_points(self, env) -> dict[str, np.ndarray]:
-        """Where the hand must get to: by default the grasp objects (all objects if there are none)."""
+        """Where the hand must get to: by default its hand objects."""
         positions = self.object_positions(env)
-        return {name: positions[name] for name in self.grasp_objects or self.objects}
+        return {name: positions[name] for name in self.hand_objects}
 
     def arm_reach_distance(self, env, arm: int, eef: np.ndarray) -> float:
         """How far arm `arm`'s end effector is from where it must act: the nearest of its reach points."""

@@ -125,22 +125,17 @@ def _gripper(env, task: Task) -> dict:
         return float(np.linalg.norm(data.geom_xpos[pads[0]] - data.geom_xpos[pads[1]])) - 2 * half_thickness
 
     def reach() -> float:
-        lowest = min(
-            data.geom_xpos[g][2] - np.abs(data.geom_xmat[g].reshape(3, 3)[2]) @ model.geom_size[g] for g in fingers
-        )
+        lowest, _ = _extent(model, data, fingers, np.array([0.0, 0.0, 1.0]))
         return float(data.site_xpos[site][2] - lowest)
 
     for _ in range(GRIPPER_STEPS):
         observation, *_ = env.step(_action(task, grip=OPEN))
     opened = observation["robot0_gripper_qpos"].copy()
     opening, reach_open = gap(), reach()
-    closing_axis = data.geom_xpos[pads[0]] - data.geom_xpos[pads[1]]
-    closing_axis /= np.linalg.norm(closing_axis)
-    across = np.cross(closing_axis, [0.0, 0.0, 1.0])
+    closing_axis = _unit(data.geom_xpos[pads[0]] - data.geom_xpos[pads[1]])
+    across = _unit(np.cross(closing_axis, [0.0, 0.0, 1.0]))
     shapes = [_geom(model, name) for name in gripper.contact_geoms]
-    outer_width, outer_depth = (
-        _span(model, data, shapes, axis) for axis in (closing_axis, across / np.linalg.norm(across))
-    )
+    outer_width, outer_depth = _span(model, data, shapes, closing_axis), _span(model, data, shapes, across)
     sweep = [(opening, float(opened[0]))]
     steps = GRIPPER_STEPS
     for step in range(GRIPPER_STEPS):
@@ -152,7 +147,7 @@ def _gripper(env, task: Task) -> dict:
     gaps, values = np.array([g for g, _ in sweep]), np.array([v for _, v in sweep])
     order = np.argsort(gaps)
     closed_on = {}
-    for name in task.grasp_objects or task.objects:  # what the hand closes on: a door's handle too
+    for name in task.hand_objects:
         width = _narrowest_width(env, task, name)
         closed_on[name] = (width, float(np.interp(width, gaps[order], values[order])))
     return {
@@ -170,14 +165,24 @@ def _gripper(env, task: Task) -> dict:
 
 
 def _span(model, data, geoms: list[int], axis: np.ndarray) -> float:
-    """The extent along `axis` of the geoms' oriented bounding boxes, together."""
+    """How far the geoms' oriented bounding boxes reach along `axis`, together."""
+    low, high = _extent(model, data, geoms, axis)
+    return high - low
+
+
+def _extent(model, data, geoms: list[int], axis: np.ndarray) -> tuple[float, float]:
+    """The lowest and highest coordinate along `axis` (a unit vector) of the geoms' oriented bounding boxes."""
     low, high = np.inf, -np.inf
     for geom in geoms:
         rotation = data.geom_xmat[geom].reshape(3, 3)
         centre = (data.geom_xpos[geom] + rotation @ model.geom_aabb[geom][:3]) @ axis
         half = np.abs(rotation.T @ axis) @ model.geom_aabb[geom][3:]
         low, high = min(low, centre - half), max(high, centre + half)
-    return float(high - low)
+    return float(low), float(high)
+
+
+def _unit(vector: np.ndarray) -> np.ndarray:
+    return vector / np.linalg.norm(vector)
 
 
 def _motion(env, task: Task) -> tuple[float, float]:
