@@ -132,6 +132,12 @@ def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
     assert "$" not in text.replace("$HOME", "")  # every placeholder filled
     assert facts.text() in text and "The agentview camera is at" in text
     assert ("The fingertips reach" in text) == spec.has_gripper
+    # the wrist stands above the hand (a hand without fingers sits at the wrist) and the forearm rises
+    # from it to the elbow, higher still
+    low, high = facts.arm["wrist_heights_m"]
+    assert -0.05 < low < high < 0.4 and high > 0.1 and facts.arm["wrist_offset"][2] > 0.05
+    assert facts.arm["elbow"][2] > facts.arm["wrist"][2] and 0.08 < facts.arm["forearm_thickness_m"] < 0.15
+    assert f"rises to the elbow at world ({', '.join(f'{v:+.2f}' for v in facts.arm['elbow'])})" in text
     if spec.has_gripper:
         assert 0.09 < facts.gripper["opening_m"] < 0.12 and 0.0 < facts.gripper["reach_open_m"] < 0.03
         # the whole open hand is wider than the gap between its pads (a Robotiq 2F-85 is about 15 cm)

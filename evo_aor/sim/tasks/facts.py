@@ -1,7 +1,7 @@
 """Facts of a task's robot, gripper and camera, measured from the simulation models for the prompts.
 
-What a first program needs and cannot guess: how far the fingertips reach below `obs.eef_pos`, how
-wide the gripper opens, what `obs.gripper_qpos` reads open, closed on nothing and closed on an object
+What a first program needs and cannot guess: how far the fingertips reach below `obs.eef_pos`, where
+the arm's wrist, forearm and elbow are above and behind the hand, how wide the gripper opens, what `obs.gripper_qpos` reads open, closed on nothing and closed on an object
 of the task's size, how far one step of the action moves the hand, and where the agentview camera is
 and which way it looks. Measured once per task and process in a fresh env (seed 0, the robot at its
 start, nothing touched), with the controller's own settings read from robosuite.
@@ -21,6 +21,7 @@ from evo_aor.sim.tasks.base import AGENT_CAMERA, Task, _generator_holders, base_
 OPEN, CLOSE = -1.0, 1.0
 GRIPPER_STEPS = 20  # control steps to open or close fully (closing takes about 10)
 MOTION_STEPS = 8
+WRIST_LINKS = ("wrist_1_link", "wrist_2_link", "wrist_3_link")  # the UR5e's, from the forearm to the hand
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class TaskFacts:
     camera_right: tuple[float, float, float]  # world direction of the image's +column
     camera_up: tuple[float, float, float]  # world direction of the image's top
     fovy_deg: float
+    arm: dict  # arm 0's wrist, forearm and elbow at reset
     gripper: dict | None  # None for a hand without fingers
 
     def text(self) -> str:
@@ -50,10 +52,24 @@ class TaskFacts:
             f"({_xyz(self.camera_forward)}) ({_tilt(self.camera_forward)}), vertical field of view "
             f"{self.fovy_deg:g} degrees; the image's right is "
             f"world ({_xyz(self.camera_right)}) and its top is world ({_xyz(self.camera_up)}).",
+            _arm_line(self.arm),
         ]
         if self.gripper is not None:
             lines += _gripper_lines(self.gripper)
         return "\n".join(lines)
+
+
+def _arm_line(a: dict) -> str:
+    low, high = a["wrist_heights_m"]
+    arm = "The arm" if a["arms"] == 1 else "Arm 0"
+    return (
+        f"- {arm} above its hand, at reset (its collision shapes; the hand points down): the wrist's three links "
+        f"fill the heights from {round(low * 100)} to {round(high * 100)} cm above `obs.eef_pos`, within "
+        f"{a['wrist_radius_m'] * 100:.0f} cm of it horizontally; the forearm, about {a['forearm_thickness_m'] * 100:.0f} "
+        f"cm thick, joins the wrist at ({_xyz(a['wrist_offset'])}) m from `obs.eef_pos` (world ({_xyz(a['wrist'])})) "
+        f"and rises to the elbow at world ({_xyz(a['elbow'])}); the upper arm goes down from there to the shoulder "
+        f"at world ({_xyz(a['shoulder'])})."
+    )
 
 
 def _gripper_lines(g: dict) -> list[str]:
@@ -84,6 +100,7 @@ def measure(task: Task) -> TaskFacts:
         holder.rng = rng
     env.reset()
     camera = _camera(env)
+    arm = _arm(env)
     gripper = _gripper(env, task) if task.has_gripper else None
     env.reset()
     first, steady = _motion(env, task)
@@ -94,6 +111,7 @@ def measure(task: Task) -> TaskFacts:
         kp=float(np.asarray(controller.kp)[0]),
         first_step_m=first,
         steady_step_m=steady,
+        arm=arm,
         gripper=gripper,
         **camera,
     )
@@ -109,6 +127,39 @@ def _camera(env) -> dict:
         "camera_right": _rounded(axes[:, 0]),
         "camera_up": _rounded(axes[:, 1]),
         "fovy_deg": float(model.cam_fovy[cam]),
+    }
+
+
+def _arm(env) -> dict:
+    """Where arm 0's links are at reset, from its bodies' frames and collision shapes."""
+    model, data = env.sim.model._model, env.sim.data._data
+    robot = env.robots[0]
+    prefix = robot.robot_model.naming_prefix
+    eef = data.site_xpos[robot.eef_site_id["right"]]
+
+    def body(name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, prefix + name)
+
+    def shapes(bodies: list[int]) -> list[int]:
+        return [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies and model.geom_contype[g]]
+
+    wrist = shapes([body(name) for name in WRIST_LINKS])
+    forearm = shapes([body("forearm_link")])
+    low, high = _extent(model, data, wrist, np.array([0.0, 0.0, 1.0]))
+    radius = max(
+        float(np.hypot(*(data.geom_xpos[g][:2] - eef[:2]))) + float(np.max(model.geom_aabb[g][3:]))
+        for g in wrist
+    )
+    joint = data.xpos[body(WRIST_LINKS[0])]
+    return {
+        "arms": len(env.robots),
+        "wrist_heights_m": (low - float(eef[2]), high - float(eef[2])),
+        "wrist_radius_m": radius,
+        "forearm_thickness_m": 2.0 * float(min(model.geom_aabb[g][3:].min() for g in forearm)),
+        "wrist_offset": _rounded(joint - eef, 2),
+        "wrist": _rounded(joint, 2),
+        "elbow": _rounded(data.xpos[body("forearm_link")], 2),
+        "shoulder": _rounded(data.xpos[body("shoulder_link")], 2),
     }
 
 
