@@ -1,10 +1,11 @@
 """Facts of a task's robot, gripper and camera, measured from the simulation models for the prompts.
 
 What a first program needs and cannot guess: how far the fingertips reach below `obs.eef_pos`, where
-the arm's wrist, forearm and elbow are above and behind the hand, how wide the gripper opens, what `obs.gripper_qpos` reads open, closed on nothing and closed on an object
-of the task's size, how far one step of the action moves the hand, and where the agentview camera is
-and which way it looks. Measured once per task and process in a fresh env (seed 0, the robot at its
-start, nothing touched), with the controller's own settings read from robosuite.
+the arm's wrist, forearm and elbow are above and behind the hand, how wide the gripper opens, what
+`obs.gripper_qpos` reads open, closed on nothing and closed on an object of the task's size, how far
+one step of the action moves the hand, and where the agentview camera is and which way it looks.
+Measured once per task and process in a fresh env (seed 0, the robot at its start, nothing touched),
+with the controller's own settings read from robosuite.
 """
 
 from __future__ import annotations
@@ -65,8 +66,9 @@ def _arm_line(a: dict) -> str:
     return (
         f"- {arm} above its hand, at reset (its collision shapes; the hand points down): the wrist's three links "
         f"fill the heights from {round(low * 100)} to {round(high * 100)} cm above `obs.eef_pos`, within "
-        f"{a['wrist_radius_m'] * 100:.0f} cm of it horizontally; the forearm, about {a['forearm_thickness_m'] * 100:.0f} "
-        f"cm thick, joins the wrist at ({_xyz(a['wrist_offset'])}) m from `obs.eef_pos` (world ({_xyz(a['wrist'])})) "
+        f"{a['wrist_radius_m'] * 100:.0f} cm of it horizontally; the forearm, about "
+        f"{a['forearm_thickness_m'] * 100:.0f} cm thick, joins the wrist at ({_xyz(a['wrist_offset'])}) m from "
+        f"`obs.eef_pos` (world ({_xyz(a['wrist'])})) "
         f"and rises to the elbow at world ({_xyz(a['elbow'])}); the upper arm goes down from there to the shoulder "
         f"at world ({_xyz(a['shoulder'])})."
     )
@@ -147,8 +149,7 @@ def _arm(env) -> dict:
     forearm = shapes([body("forearm_link")])
     low, high = _extent(model, data, wrist, np.array([0.0, 0.0, 1.0]))
     radius = max(
-        float(np.hypot(*(data.geom_xpos[g][:2] - eef[:2]))) + float(np.max(model.geom_aabb[g][3:]))
-        for g in wrist
+        float(np.hypot(*(data.geom_xpos[g][:2] - eef[:2]))) + float(np.max(model.geom_aabb[g][3:])) for g in wrist
     )
     joint = data.xpos[body(WRIST_LINKS[0])]
     return {
