@@ -272,9 +272,9 @@ def _drive_simulations(reference: Simulation, lean: Simulation, seed: int, actio
     deviation.steps += len(actions)
 
 
-# Contact walks on the paper's tasks and Door by default; the other tasks' walks (4-6 s each) are slow, and
-# every task keeps its few-steps check above.
-DEFAULT_WALK_TASKS = {"lift", "pick_place_can", "stack", "door"}
+# Contact walks on Lift and Stack by default; the other tasks' walks (3-6 s each) are slow, and every task
+# keeps its few-steps check above (and Lift a 60-step episode below).
+DEFAULT_WALK_TASKS = {"lift", "stack"}
 
 
 @pytest.mark.parametrize(

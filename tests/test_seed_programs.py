@@ -53,9 +53,15 @@ def test_every_task_has_a_seed_program() -> None:
 SLOW_FOUNDERS = {"two_arm_lift", "two_arm_handover", "two_arm_transport"}
 
 
+def _slow(path: Path) -> bool:
+    """The slow two-arm founders, and every later first attempt (`first_attempt_b`, ...) of a task whose first
+    attempt runs in the default suite."""
+    return path.parent.name in SLOW_FOUNDERS or path.stem.startswith("first_attempt_")
+
+
 @pytest.mark.parametrize(
     "path",
-    [pytest.param(p, marks=pytest.mark.slow) if p.parent.name in SLOW_FOUNDERS else p for p in SEED_PROGRAMS],
+    [pytest.param(p, marks=pytest.mark.slow) if _slow(p) else p for p in SEED_PROGRAMS],
     ids=lambda p: f"{p.parent.name}/{p.stem}",
 )
 def test_seed_program_progresses(path: Path) -> None:
