@@ -137,6 +137,7 @@ def test_the_system_prompt_renders_for_every_task_with_its_own_action(task):
     low, high = facts.arm["wrist_heights_m"]
     assert -0.05 < low < high < 0.4 and high > 0.1 and facts.arm["wrist_offset"][2] > 0.05
     assert facts.arm["elbow"][2] > facts.arm["wrist"][2] and 0.08 < facts.arm["forearm_thickness_m"] < 0.15
+    assert facts.arm["hand_axis"][2] < -0.95 and "the hand points down" in text  # robosuite's start pose, every task
     assert f"rises to the elbow at world ({', '.join(f'{v:+.2f}' for v in facts.arm['elbow'])})" in text
     if spec.has_gripper:
         assert 0.09 < facts.gripper["opening_m"] < 0.12 and 0.0 < facts.gripper["reach_open_m"] < 0.03

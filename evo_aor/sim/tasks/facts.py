@@ -63,8 +63,9 @@ class TaskFacts:
 def _arm_line(a: dict) -> str:
     low, high = a["wrist_heights_m"]
     arm = "The arm" if a["arms"] == 1 else "Arm 0"
+    pointing = "down" if a["hand_axis"][2] < -0.95 else f"along ({_xyz(a['hand_axis'])})"
     return (
-        f"- {arm} above its hand, at reset (its collision shapes; the hand points down): the wrist's three links "
+        f"- {arm} above its hand, at reset (its collision shapes; the hand points {pointing}): the wrist's three links "
         f"fill the heights from {round(low * 100)} to {round(high * 100)} cm above `obs.eef_pos`, within "
         f"{a['wrist_radius_m'] * 100:.0f} cm of it horizontally; the forearm, about "
         f"{a['forearm_thickness_m'] * 100:.0f} cm thick, joins the wrist at ({_xyz(a['wrist_offset'])}) m from "
@@ -154,6 +155,7 @@ def _arm(env) -> dict:
     joint = data.xpos[body(WRIST_LINKS[0])]
     return {
         "arms": len(env.robots),
+        "hand_axis": _rounded(data.site_xmat[robot.eef_site_id["right"]].reshape(3, 3)[:, 2], 2),  # fingers' way
         "wrist_heights_m": (low - float(eef[2]), high - float(eef[2])),
         "wrist_radius_m": radius,
         "forearm_thickness_m": 2.0 * float(min(model.geom_aabb[g][3:].min() for g in forearm)),
